@@ -42,6 +42,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from tcat2m_jax.nn.dropout import Dropout
+
 Activation = Literal["relu", "gelu"]
 _ACTIVATIONS = ("relu", "gelu")
 
@@ -85,7 +87,7 @@ def combine_masks(batch: int, t: int, s: int, *, key_padding_mask: jax.Array | N
 
 def dot_product_attention(q: jax.Array, k: jax.Array, v: jax.Array, *,
                           allowed: jax.Array | None = None, bias: jax.Array | None = None,
-                          dropout: nnx.Dropout | None = None) -> tuple[jax.Array, jax.Array]:
+                          dropout: Dropout | None = None) -> tuple[jax.Array, jax.Array]:
     """Scaled dot-product attention: softmax(q k^T / sqrt(Dh) + bias) v.
 
     q [B, H, T, Dh], k and v [B, H, S, Dh]; `allowed` broadcastable to [B, H, T, S] (bool,
@@ -122,34 +124,53 @@ class MultiHeadAttention(nnx.Module):
             else None
         self.out_proj = nnx.Linear(embed_dim, embed_dim, use_bias=use_bias,
                                    bias_init=nnx.initializers.zeros, rngs=rngs)
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = Dropout(dropout, rngs=rngs)
 
-    def _project(self, x: jax.Array, index: int) -> jax.Array:
+    def _project(self, x: jax.Array, index: int, pre: nnx.Linear | None = None) -> jax.Array:
+        """x [B, N, D] (or [B, N, C] through `pre`) -> the q/k/v heads [B, H, N, Dh].
+
+        With `pre` (a Linear C -> D applied to x first), the two maps are folded into one
+        C -> D map: (x W_pre + b_pre) W^T + b = x (W_pre W^T) + (b_pre W^T + b). Same values
+        to float rounding, but C x D instead of D x D multiply-adds per row (the KCB's 48-dim
+        contact memory: ~10x fewer for its keys and values).
+        """
         d = self.embed_dim
-        w = self.in_proj_weight[...][index * d:(index + 1) * d]
+        w = self.in_proj_weight[...][index * d:(index + 1) * d]  # [D_out, D_in] (torch)
+        bias = None if self.in_proj_bias is None else \
+            self.in_proj_bias[...][index * d:(index + 1) * d]
+        if pre is not None:
+            pre_bias = pre.bias[...] @ w.T if pre.bias is not None else 0.0
+            w = w @ pre.kernel[...].T  # [D, C]
+            bias = pre_bias if bias is None else bias + pre_bias
         y = x @ w.T
-        if self.in_proj_bias is not None:
-            y = y + self.in_proj_bias[...][None, None, index * d:(index + 1) * d]
+        if bias is not None:
+            y = y + bias[None, None]
         b, n, _ = x.shape
         return y.reshape(b, n, self.num_heads, d // self.num_heads).transpose(0, 2, 1, 3)
 
     def __call__(self, query: jax.Array, key: jax.Array, value: jax.Array, *,
                  key_padding_mask: jax.Array | None = None, attn_mask: jax.Array | None = None,
-                 return_weights: bool = False):
-        """query [B, T, D], key/value [B, S, D] -> [B, T, D] (and head-averaged [B, T, S])."""
+                 return_weights: bool = False, kv_projection: nnx.Linear | None = None):
+        """query [B, T, D], key/value [B, S, D] -> [B, T, D] (and head-averaged [B, T, S]).
+
+        `kv_projection`: key/value are [B, S, C] inputs of this Linear (C -> D); attending
+        to `kv_projection(key)` is computed with the projection folded into the key/value
+        weights (see `_project`).
+        """
         if query.ndim != 3 or key.ndim != 3 or value.ndim != 3:
             raise ValueError(f"query/key/value: expected [B, T, D] arrays, got shapes "
                              f"{query.shape}, {key.shape}, {value.shape}")
-        if query.shape[-1] != self.embed_dim or key.shape[-1] != self.embed_dim:
-            raise ValueError(f"query/key: expected last dim embed_dim={self.embed_dim}, got "
-                             f"{query.shape[-1]} and {key.shape[-1]}")
+        kv_dim = self.embed_dim if kv_projection is None else kv_projection.in_features
+        if query.shape[-1] != self.embed_dim or key.shape[-1] != kv_dim:
+            raise ValueError(f"query/key: expected last dims embed_dim={self.embed_dim} and "
+                             f"{kv_dim}, got {query.shape[-1]} and {key.shape[-1]}")
         b, t, _ = query.shape
         s = key.shape[1]
         allowed, bias = combine_masks(b, t, s, key_padding_mask=key_padding_mask,
                                       attn_mask=attn_mask)
         q = self._project(query, 0)
-        k = self._project(key, 1)
-        v = self._project(value, 2)
+        k = self._project(key, 1, kv_projection)
+        v = self._project(value, 2, kv_projection)
         out, weights = dot_product_attention(q, k, v, allowed=allowed, bias=bias,
                                              dropout=self.dropout)
         out = self.out_proj(out.transpose(0, 2, 1, 3).reshape(b, t, self.embed_dim))
@@ -169,7 +190,7 @@ class _FeedForwardMixin:
                  rngs: nnx.Rngs) -> None:
         self.linear1 = nnx.Linear(d_model, ff_dim, rngs=rngs)
         self.linear2 = nnx.Linear(ff_dim, d_model, rngs=rngs)
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = Dropout(dropout, rngs=rngs)
         self.activation = activation
 
     def _ff(self, x: jax.Array) -> jax.Array:
@@ -188,8 +209,8 @@ class TransformerEncoderLayer(_FeedForwardMixin, nnx.Module):
         self._init_ff(d_model, ff_dim, dropout, activation, rngs)
         self.norm1 = _layer_norm(d_model, layer_norm_eps, rngs)
         self.norm2 = _layer_norm(d_model, layer_norm_eps, rngs)
-        self.dropout1 = nnx.Dropout(dropout, rngs=rngs)
-        self.dropout2 = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout1 = Dropout(dropout, rngs=rngs)
+        self.dropout2 = Dropout(dropout, rngs=rngs)
 
     def _sa(self, x, key_padding_mask, attn_mask):
         y = self.self_attn(x, x, x, key_padding_mask=key_padding_mask, attn_mask=attn_mask)
@@ -219,16 +240,21 @@ class TransformerDecoderLayer(_FeedForwardMixin, nnx.Module):
         self.norm1 = _layer_norm(d_model, layer_norm_eps, rngs)
         self.norm2 = _layer_norm(d_model, layer_norm_eps, rngs)
         self.norm3 = _layer_norm(d_model, layer_norm_eps, rngs)
-        self.dropout1 = nnx.Dropout(dropout, rngs=rngs)
-        self.dropout2 = nnx.Dropout(dropout, rngs=rngs)
-        self.dropout3 = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout1 = Dropout(dropout, rngs=rngs)
+        self.dropout2 = Dropout(dropout, rngs=rngs)
+        self.dropout3 = Dropout(dropout, rngs=rngs)
 
     def __call__(self, x: jax.Array, memory: jax.Array, *,
                  tgt_key_padding_mask: jax.Array | None = None,
                  tgt_mask: jax.Array | None = None,
                  memory_key_padding_mask: jax.Array | None = None,
-                 memory_mask: jax.Array | None = None) -> jax.Array:
-        """x [B, T, D], memory [B, S, D] -> [B, T, D]. Padding masks True = padded."""
+                 memory_mask: jax.Array | None = None,
+                 memory_projection: nnx.Linear | None = None) -> jax.Array:
+        """x [B, T, D], memory [B, S, D] -> [B, T, D]. Padding masks True = padded.
+
+        `memory_projection` (C -> D): `memory` is [B, S, C] and the layer attends to
+        `memory_projection(memory)`, folded into the cross-attention's key/value weights.
+        """
         if memory.ndim != 3 or memory.shape[0] != x.shape[0]:
             raise ValueError(f"memory: expected [B, S, D] with B={x.shape[0]}, "
                              f"got shape {memory.shape}")
@@ -240,7 +266,7 @@ class TransformerDecoderLayer(_FeedForwardMixin, nnx.Module):
         def ca(h):
             return self.dropout2(self.multihead_attn(
                 h, memory, memory, key_padding_mask=memory_key_padding_mask,
-                attn_mask=memory_mask))
+                attn_mask=memory_mask, kv_projection=memory_projection))
 
         if self.norm_first:
             x = x + sa(self.norm1(x))

@@ -23,6 +23,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from tcat2m_jax.nn.dropout import Dropout
+
 
 def _torch_uniform(fan_in: int):
     bound = 1.0 / math.sqrt(fan_in)
@@ -47,7 +49,7 @@ class ResBlock(nnx.Module):
     def __init__(self, width: int, dilation: int, *, dropout: float, rngs: nnx.Rngs):
         self.conv1 = conv1d(width, width, 3, padding=dilation, dilation=dilation, rngs=rngs)
         self.conv2 = conv1d(width, width, 1, rngs=rngs)
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = Dropout(dropout, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """[B, T, W] -> [B, T, W]."""

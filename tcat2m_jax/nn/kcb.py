@@ -150,12 +150,14 @@ class KinematicConstraintBlock(nnx.Module):
             raise ValueError(f"motion: expected [B, T, {self.feature_dim}], "
                              f"got shape {tuple(motion.shape)}")
         # Gradients flow through the contact features (the official code has no no_grad).
-        cond = self.cond_projection(self.conditions(motion, mean, std))
+        # The memory is cond_projection(contacts); each layer folds that projection into its
+        # cross-attention key/value weights (48 instead of code_dim inputs per frame).
+        contacts = self.conditions(motion, mean, std)  # [B, T, 48]
         h = self.input_projection(motion)
         if self.official_batch_attention:  # attend over the batch axis: [T, B, D]
-            h, cond = h.transpose(1, 0, 2), cond.transpose(1, 0, 2)
+            h, contacts = h.transpose(1, 0, 2), contacts.transpose(1, 0, 2)
         for layer in self.layers:
-            h = layer(h, cond)
+            h = layer(h, contacts, memory_projection=self.cond_projection)
         if self.official_batch_attention:
             h = h.transpose(1, 0, 2)
         return self.final_layer(h)

@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from tcat2m_jax.nn.dropout import Dropout
+
 _normal = nnx.initializers.normal(0.02)
 
 
@@ -33,7 +35,7 @@ class LengthEstimator(nnx.Module):
                                  for a, b in zip(sizes[:-1], sizes[1:], strict=True)])
         self.norms = nnx.List([nnx.LayerNorm(b, epsilon=1e-5, use_fast_variance=False, rngs=rngs)
                                for b in sizes[1:]])
-        self.dropout = nnx.Dropout(dropout, rngs=rngs)
+        self.dropout = Dropout(dropout, rngs=rngs)
         self.head = nnx.Linear(sizes[-1], num_classes, kernel_init=_normal, rngs=rngs)
 
     def __call__(self, text_emb: jax.Array) -> jax.Array:

@@ -31,6 +31,7 @@ from flax import nnx
 
 from tcat2m_jax.config import TransformerConfig
 from tcat2m_jax.nn.attention import TransformerEncoderLayer
+from tcat2m_jax.nn.dropout import Dropout
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -98,7 +99,7 @@ class ConditionedEncoder(nnx.Module):
         self.config = config
         self.text_dim = text_dim
         self.cond_emb = linear(text_dim, c.latent_dim, rngs)
-        self.position_dropout = nnx.Dropout(c.dropout, rngs=rngs)
+        self.position_dropout = Dropout(c.dropout, rngs=rngs)
         self.layers = nnx.List([
             TransformerEncoderLayer(c.latent_dim, c.num_heads, ff_dim=c.ff_dim,
                                     dropout=c.dropout, activation=c.activation,

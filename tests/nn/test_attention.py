@@ -175,6 +175,21 @@ def test_decoder_layer_matches_reference(norm_first):
     np.testing.assert_allclose(out, ref, atol=2e-5, rtol=2e-5)
 
 
+@pytest.mark.parametrize("norm_first", [False, True])
+def test_decoder_memory_projection_is_folded_exactly(norm_first):
+    """layer(x, c, memory_projection=P) == layer(x, P(c)): the fold only reassociates."""
+    layer = _perturb(TransformerDecoderLayer(D, H, ff_dim=16, dropout=0.0, norm_first=norm_first,
+                                             rngs=nnx.Rngs(0)))
+    proj = nnx.Linear(3, D, rngs=nnx.Rngs(1))
+    c = jax.random.normal(jax.random.key(2), (B, S, 3))
+    x, _ = _inputs(2)
+    folded = jax.jit(lambda x, c: layer(x, c, memory_projection=proj))(x, c)
+    explicit = jax.jit(lambda x, c: layer(x, proj(c)))(x, c)
+    np.testing.assert_allclose(folded, explicit, atol=2e-6, rtol=2e-6)
+    with pytest.raises(ValueError, match="last dims embed_dim=8 and 3"):
+        layer.multihead_attn(x, proj(c), proj(c), kv_projection=proj)
+
+
 def test_dropout_active_in_train_and_off_in_eval():
     layer = TransformerEncoderLayer(D, H, ff_dim=16, dropout=0.5, rngs=nnx.Rngs(0))
     x, _ = _inputs()
