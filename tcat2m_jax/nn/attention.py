@@ -105,18 +105,6 @@ def dot_product_attention(q: jax.Array, k: jax.Array, v: jax.Array, *,
     return jnp.einsum("bhts,bhsd->bhtd", dropped, v), weights
 
 
-def _attention_bthd(q, k, v, *, allowed=None, bias=None, dropout=None):
-    """`dot_product_attention` on heads laid out [B, T, H, Dh] (no transposes around it)."""
-    scores = jnp.einsum("bthd,bshd->bhts", q, k) / jnp.sqrt(jnp.asarray(q.shape[-1], q.dtype))
-    if bias is not None:
-        scores = scores + bias.astype(scores.dtype)
-    if allowed is not None:
-        scores = jnp.where(allowed, scores, jnp.finfo(scores.dtype).min)
-    weights = jax.nn.softmax(scores, axis=-1)
-    dropped = dropout(weights) if dropout is not None else weights
-    return jnp.einsum("bhts,bshd->bthd", dropped, v), weights
-
-
 class MultiHeadAttention(nnx.Module):
     """`torch.nn.MultiheadAttention(embed_dim, num_heads, dropout, bias, batch_first=True)`."""
 
@@ -158,7 +146,7 @@ class MultiHeadAttention(nnx.Module):
         if bias is not None:
             y = y + bias[None, None]
         b, n, _ = x.shape
-        return y.reshape(b, n, self.num_heads, d // self.num_heads)
+        return y.reshape(b, n, self.num_heads, d // self.num_heads).transpose(0, 2, 1, 3)
 
     def __call__(self, query: jax.Array, key: jax.Array, value: jax.Array, *,
                  key_padding_mask: jax.Array | None = None, attn_mask: jax.Array | None = None,
@@ -183,9 +171,9 @@ class MultiHeadAttention(nnx.Module):
         q = self._project(query, 0)
         k = self._project(key, 1, kv_projection)
         v = self._project(value, 2, kv_projection)
-        out, weights = _attention_bthd(q, k, v, allowed=allowed, bias=bias,
-                                       dropout=self.dropout)
-        out = self.out_proj(out.reshape(b, t, self.embed_dim))
+        out, weights = dot_product_attention(q, k, v, allowed=allowed, bias=bias,
+                                             dropout=self.dropout)
+        out = self.out_proj(out.transpose(0, 2, 1, 3).reshape(b, t, self.embed_dim))
         if return_weights:
             return out, weights.mean(axis=1)
         return out
