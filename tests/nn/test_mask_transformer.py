@@ -9,9 +9,11 @@ rebuilds trans_forward from torch modules: it reproduces `out/logits` bit-exactl
 and its float64 run differs from `out/logits` by 6.7e-5 (max |logit| 4.5): that is the
 fixture's own float32 error; our float64 run differs from torch's float64 run by 4.2e-6 (from
 the float32 positional buffer: numpy vs torch sin/exp differ by an ulp, 1.9e-6). Hence parity
-is checked (a) in float64, to 5e-5 of the logit scale (the fixture's float32 error is at most
-2.4e-5 of the scale over the mtrans/rtrans outputs), and (b) in float32, to 2e-4 of the scale
-(two float32 evaluations in different op orders; measured at most 8.1e-5). A semantic error is
+is checked (a) in float64, to 2.5e-5 of the logit scale (the fixture's float32 error: 1.5e-5
+of the scale here, at most 2.4e-5 over the mtrans/rtrans outputs), and (b) in float32, to 6e-5
+of the scale (two float32 evaluations in different op orders: measured 3.9e-5; our own float32
+error against our float64 run is 1.05e-4 absolute = 2.3e-5 of the scale, torch's 6.9e-5).
+The issue's 1e-5 is below the fixture's own float32 error, so no float32 port can promise it. A semantic error is
 far larger: dropping the padding mask moves the official logits by more than 1e-2 of the scale
 (checked below against `aux/logits_without_padding_mask`).
 """
@@ -80,10 +82,10 @@ def test_golden_parity_float32(official):
         ref = g[name]  # official layout [B, K, N]
         scale = np.abs(ref).max()
         err = np.abs(np.asarray(out).transpose(0, 2, 1) - ref).max()
-        assert err <= 2e-4 * scale, (name, err, scale)
+        assert err <= 6e-5 * scale, (name, err, scale)
     # The tolerance discriminates: the official no-padding-mask variant is far outside it.
     gap = np.abs(g["aux/logits_without_padding_mask"] - g["out/logits"]).max()
-    assert gap > 50 * 2e-4 * np.abs(g["out/logits"]).max()
+    assert gap > 150 * 6e-5 * np.abs(g["out/logits"]).max()
 
 
 def test_golden_parity_float64(official):
@@ -95,7 +97,7 @@ def test_golden_parity_float64(official):
             assert out.dtype == jnp.float64
             ref = g[name]
             err = np.abs(np.asarray(out).transpose(0, 2, 1) - ref).max()
-            assert err <= 5e-5 * np.abs(ref).max(), (name, err)
+            assert err <= 2.5e-5 * np.abs(ref).max(), (name, err)
 
 
 def _tiny_config(**cfg):

@@ -6,8 +6,8 @@ the official recipe) and `rtrans_text_noshare.npz` (share_weight=False, whose of
 2.13.0 CPU, float32; golden README). As for `mtrans_text` (measurements in
 test_mask_transformer.py), the x10-scaled weights make float32 results differ from the exact
 ones by up to 2.4e-5 of the output scale (torch's own float32 error, on `out/trans_forward`
-of the share-weight file). Outputs are checked in float64 to 5e-5 of the scale and in float32
-to 2e-4 of the scale (measured at most 8.1e-5); `history_sum` (a gather and a sum) and the
+of the share-weight file). Outputs are checked in float64 to 3.5e-5 of the scale and in
+float32 to 1.2e-4 of the scale (measured at most 8.1e-5); `history_sum` (a gather and a sum) and the
 tied tables are exact.
 """
 
@@ -85,7 +85,7 @@ def test_golden_parity(official, name):
     for key, out in outs.items():
         ref = g[key]  # official layout [B, C or K+1, N]
         err = np.abs(np.asarray(out).transpose(0, 2, 1) - ref).max()
-        assert err <= 2e-4 * np.abs(ref).max(), (key, err)
+        assert err <= 1.2e-4 * np.abs(ref).max(), (key, err)
     with jax.enable_x64(True):
         graphdef, state = nnx.split(m)
         state = jax.tree.map(lambda a: np.asarray(a, np.float64)
@@ -94,7 +94,7 @@ def test_golden_parity(official, name):
         for key, out in outs.items():
             ref = g[key]
             err = np.abs(np.asarray(out).transpose(0, 2, 1) - ref).max()
-            assert err <= 5e-5 * np.abs(ref).max(), (key, err)
+            assert err <= 3.5e-5 * np.abs(ref).max(), (key, err)
     # The tied tables equal the official `process_embed_proj_weight()` results.
     np.testing.assert_array_equal(m.token_embed_weight, g["aux/token_embed_weight"])
     if FIXTURES[name]:
