@@ -14,8 +14,8 @@ of the scale here, at most 2.4e-5 over the mtrans/rtrans outputs), and (b) in fl
 of the scale (two float32 evaluations in different op orders: measured 3.9e-5; our own float32
 error against our float64 run is 1.05e-4 absolute = 2.3e-5 of the scale, torch's 6.9e-5).
 The issue's 1e-5 is below the fixture's own float32 error, so no float32 port can promise it.
-A semantic error is far larger: dropping the padding mask moves the official logits by more than 1e-2 of the scale
-(checked below against `aux/logits_without_padding_mask`).
+A semantic error is far larger: dropping the padding mask moves the official logits by more
+than 1e-2 of the scale (checked below against `aux/logits_without_padding_mask`).
 """
 
 from __future__ import annotations
