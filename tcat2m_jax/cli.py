@@ -391,6 +391,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from tcat2m_jax.compile_cache import enable_compilation_cache
+
+    enable_compilation_cache()  # $TCAT2M_COMPILATION_CACHE, default ~/.cache/tcat2m_jax/xla
     try:
         return args.func(args)
     except (CLIError, FileNotFoundError, ValueError) as e:

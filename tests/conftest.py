@@ -15,6 +15,9 @@ import pytest
 
 # A [B] divided by [B, 1] must raise, not silently become [B, B].
 jax.config.update("jax_numpy_rank_promotion", "raise")
+# The CLI's persistent compilation cache stays off in tests (hermetic; nothing written to ~),
+# except where tests/test_compile_cache.py turns it on in a temporary directory.
+os.environ.setdefault("TCAT2M_COMPILATION_CACHE", "off")
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("TCAT2M_SHARED_DATA", ROOT.parent / "shared" / "data"))
