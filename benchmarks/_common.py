@@ -30,6 +30,9 @@ def parse_args(description: str, extra: Callable[[argparse.ArgumentParser], None
                         help="tiny shapes and one repeat: checks the benchmark runs (CI)")
     parser.add_argument("--repeats", type=int, default=5, help="timed steady-state repeats")
     parser.add_argument("--out", default=None, help="also write the JSON to this file")
+    parser.add_argument("--torch-reference", default=None, metavar="JSON",
+                        help="JSON of benchmarks/torch_reference.py run on this machine just "
+                             "before: adds speed-ups against it to the matching cases")
     if extra is not None:
         extra(parser)
     return parser.parse_args()
@@ -113,6 +116,17 @@ def machine_info(smoke: bool) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "matmul_f32": matmul_gflops(n=256 if smoke else 2048, repeats=2 if smoke else 5),
     }
+
+
+def torch_reference_times(path: str | None) -> dict[str, float]:
+    """`case -> median_s` from a `benchmarks/torch_reference.py` JSON (empty without a path)."""
+    if not path:
+        return {}
+    with open(path) as f:
+        doc = json.load(f)
+    if doc.get("skipped"):
+        raise SystemExit(f"--torch-reference {path}: that run was skipped ({doc['skipped']})")
+    return {c["case"]: float(c["median_s"]) for c in doc.get("cases", []) if "median_s" in c}
 
 
 def emit(name: str, args: argparse.Namespace, cases: list[dict[str, Any]],

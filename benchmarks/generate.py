@@ -104,6 +104,9 @@ def main():
     full = config.data.max_motion_length
     rng = np.random.default_rng(0)
     mixed = (rng.integers(10, full // 4 + 1, 32) * 4).tolist()
+    torch_times = _common.torch_reference_times(args.torch_reference)
+    torch_case = {"generate_b1_196": "generate_b1_196", "generate_b32_196": "generate_b32_196",
+                  "train_step_mask_b64": "mask_step_b64", "train_step_res_b64": "res_step_b64"}
     cases = []
     for name, frames, bucket in (
         ("generate_b1_196", [full], True),
@@ -126,6 +129,11 @@ def main():
         if r.get("gflops"):
             r["fraction_of_matmul"] = r["gflops"] / machine["matmul_f32"]["gflops"]
         cases.append(r)
+    for r in cases:
+        ref = torch_times.get(torch_case.get(r["case"], ""))
+        if ref is not None and not args.smoke:
+            r["torch_reference_s"] = ref
+            r["speedup_vs_torch_reference"] = ref / r["median_s"]
     _common.emit("generate", args, cases, machine=machine,
                  extra={"config": config.name, "official_reference": OFFICIAL})
 

@@ -139,11 +139,15 @@ def main() -> None:
         print(json.dumps(case), file=sys.stderr, flush=True)  # progress, one line per case
     reference = {"official_pytorch_batch32_median_s": {"kcb_off": 1.75, "kcb_on": 6.66},
                  "official_gflops": 62.0, "official_matmul_gflops": 83.0}
+    torch_times = _common.torch_reference_times(args.torch_reference)
     for c in cases:
         if c["batch"] == 32 and not args.smoke:
-            ref = reference["official_pytorch_batch32_median_s"]["kcb_on" if c["kcb"] else
-                                                                 "kcb_off"]
-            c["speedup_vs_official"] = ref / c["median_s"]
+            which = "kcb_on" if c["kcb"] else "kcb_off"
+            c["speedup_vs_official"] = reference["official_pytorch_batch32_median_s"][which] \
+                / c["median_s"]
+            if f"vq_step_b32_{which}" in torch_times:
+                c["torch_reference_s"] = torch_times[f"vq_step_b32_{which}"]
+                c["speedup_vs_torch_reference"] = c["torch_reference_s"] / c["median_s"]
     _common.emit("vq_step", args, cases, extra={"reference": reference,
                                                 "max_rss_bytes": _common.max_rss_bytes()},
                  machine=machine)
