@@ -141,7 +141,7 @@ def train_step(state: TransformerTrainState, batch: dict[str, jax.Array], *,
     (_, metrics), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
     updates, opt_state = make_optimizer(train).update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
-    metrics = {**metrics, "grad_norm": optax.global_norm(grads),
+    metrics = {**metrics, "grad_norm": optax.tree.norm(grads),
                "lr": learning_rate_schedule(train)(state.step)}
     return state._replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
 
