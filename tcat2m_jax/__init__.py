@@ -9,7 +9,7 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-__all__ = ["Motions", "Pipeline", "__version__", "load"]
+__all__ = ["Motions", "Pipeline", "__version__", "enable_compilation_cache", "load"]
 
 
 def load(run_dir, **kwargs):
@@ -17,6 +17,14 @@ def load(run_dir, **kwargs):
     from tcat2m_jax.pipeline import load as _load
 
     return _load(run_dir, **kwargs)
+
+
+def enable_compilation_cache(path=None):
+    """Keep compiled programs on disk for later processes (what the CLI does by default; see
+    `tcat2m_jax.compile_cache`). Returns the cache directory, or None when disabled."""
+    from tcat2m_jax.compile_cache import enable_compilation_cache as _enable
+
+    return _enable(path)
 
 
 def __getattr__(name):  # lazy: `import tcat2m_jax` stays cheap

@@ -65,3 +65,10 @@ def test_a_second_process_reads_what_the_first_wrote(tmp_path):
     assert second.stdout == first.stdout
     assert "/jax/compilation_cache/cache_hits" in second.stderr, second.stderr[-2000:]
     assert "/jax/compilation_cache/cache_hits" not in first.stderr
+
+
+def test_public_api_reexport(tmp_path, restore_cache_config):
+    import tcat2m_jax
+
+    assert tcat2m_jax.enable_compilation_cache(tmp_path / "c") == tmp_path / "c"
+    assert tcat2m_jax.enable_compilation_cache("off") is None
