@@ -28,6 +28,7 @@ from flax import nnx
 
 from tcat2m_jax.config import TransformerTrainConfig
 from tcat2m_jax.ops.masking import lengths_to_mask, training_mask
+from tcat2m_jax.ops.transformer_losses import condition_drop, masked_cross_entropy, residual_layer
 from tcat2m_jax.train.schedules import learning_rate_schedule
 from tcat2m_jax.train.vq_state import ModelDef, merge_model, split_model
 
@@ -41,7 +42,6 @@ class TransformerTrainState(NamedTuple):
     opt_state: optax.OptState
     step: jax.Array  # int32 []
     key: jax.Array  # uint32 raw key data
-
 
 
 def make_optimizer(train: TransformerTrainConfig) -> optax.GradientTransformation:
@@ -61,21 +61,6 @@ def init_state(model: nnx.Module, train: TransformerTrainConfig
     return model_def, state
 
 
-def _cross_entropy(logits: jax.Array, labels: jax.Array, valid: jax.Array
-                   ) -> tuple[jax.Array, jax.Array]:
-    """Mean CE and accuracy over `valid` positions. logits [..., K], labels/valid [...]."""
-    safe = jnp.where(valid, labels, 0)
-    ce = optax.softmax_cross_entropy_with_integer_labels(logits, safe)
-    count = jnp.maximum(jnp.sum(valid), 1).astype(jnp.float32)
-    loss = jnp.sum(jnp.where(valid, ce, 0.0)) / count
-    correct = (jnp.argmax(logits, axis=-1) == labels) & valid
-    return loss, jnp.sum(correct) / count
-
-
-def _drop_cond(key: jax.Array, b: int, prob: float) -> jax.Array:
-    return jax.random.uniform(key, (b,)) < prob
-
-
 def mask_loss(model, batch: dict[str, jax.Array], key: jax.Array, *, cond_drop_prob: float
               ) -> tuple[jax.Array, dict[str, jax.Array]]:
     k_mask, k_drop = jax.random.split(key)
@@ -84,9 +69,9 @@ def mask_loss(model, batch: dict[str, jax.Array], key: jax.Array, *, cond_drop_p
     valid = lengths_to_mask(lengths, base.shape[1])
     base = jnp.where(valid, base, 0)
     m = training_mask(k_mask, base, lengths, num_codes=model.num_codes)
-    drop = _drop_cond(k_drop, base.shape[0], cond_drop_prob)
+    drop = condition_drop(k_drop, base.shape[0], cond_drop_prob)
     logits = model.logits(m.inputs, batch["cond"], ~valid, force_mask=drop)
-    loss, acc = _cross_entropy(logits, m.labels, m.masked)
+    loss, acc = masked_cross_entropy(logits, m.labels, m.masked)
     return loss, {"loss": loss, "acc": acc}
 
 
@@ -97,11 +82,11 @@ def res_loss(model, batch: dict[str, jax.Array], key: jax.Array, *, cond_drop_pr
     b, n, q_total = codes.shape
     valid = lengths_to_mask(lengths, n)
     codes = jnp.where(valid[..., None], codes, model.pad_id)
-    q = jax.random.randint(k_q, (b,), 1, q_total)
+    q = residual_layer(k_q, b, q_total)
     labels = jnp.take_along_axis(codes, q[:, None, None], axis=-1)[..., 0]  # [B, N]
-    drop = _drop_cond(k_drop, b, cond_drop_prob)
+    drop = condition_drop(k_drop, b, cond_drop_prob)
     logits = model.logits(codes, q, batch["cond"], ~valid, force_mask=drop)
-    loss, acc = _cross_entropy(logits, labels, valid)
+    loss, acc = masked_cross_entropy(logits, labels, valid)
     return loss, {"loss": loss, "acc": acc}
 
 
@@ -111,7 +96,7 @@ def length_loss(model, batch: dict[str, jax.Array], key: jax.Array, *, unit_leng
     logits = model(batch["cond"])
     labels = jnp.clip(batch["frames"] // unit_length, 0, logits.shape[-1] - 1)
     valid = jnp.ones(labels.shape, bool)
-    loss, acc = _cross_entropy(logits, labels, valid)
+    loss, acc = masked_cross_entropy(logits[:, None], labels[:, None], valid[:, None])
     return loss, {"loss": loss, "acc": acc}
 
 

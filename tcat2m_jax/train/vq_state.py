@@ -40,7 +40,6 @@ class VQTrainState(NamedTuple):
     key: jax.Array  # uint32 raw key data
 
 
-
 def make_optimizer(train: VQTrainConfig) -> optax.GradientTransformation:
     """Gradient value clipping (`clip_grad_value_` in the official code), then AdamW."""
     return optax.chain(
