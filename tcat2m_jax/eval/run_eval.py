@@ -132,16 +132,6 @@ def _check_vectorizer(word_vectorizer: Any, evaluator: T2MEvaluator) -> WordVect
     return word_vectorizer
 
 
-def _check_stats(mean, std, dim_pose: int) -> tuple[np.ndarray, np.ndarray]:
-    mean, std = np.asarray(mean, np.float32), np.asarray(std, np.float32)
-    for name, a in (("mean", mean), ("std", std)):
-        if a.shape != (dim_pose,):
-            raise ValueError(f"evaluator {name}: expected shape ({dim_pose},), got {a.shape}")
-    if np.any(std <= 0):
-        raise ValueError("evaluator std: must be > 0 everywhere")
-    return mean, std
-
-
 def to_evaluator_space(features, lengths, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
     """Raw features [B, T, F] -> evaluator-normalised [B, T, F], zero at t >= lengths [B]."""
     features = np.asarray(features, np.float32)
@@ -234,9 +224,14 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
     cfg = eval_config
     foot_joints = FOOT_JOINTS[joints_num]
     per_repeat = []
+    gt_skating = None  # repeats differ only in their captions: the ground truth is computed once
     for r in range(cfg.repeats):
         rkey = jax.random.fold_in(key, r)
         batches = _split_batches(dataset, word_vectorizer, mean, std, cfg, _caption_seed(rkey))
+        if gt_skating is None:
+            gt_skating = float(np.concatenate([np.asarray(_skating(
+                jnp.asarray(b["raw"]), jnp.asarray(b["lengths"]), joints_num=joints_num,
+                foot_joints=foot_joints)) for b in batches]).mean())
         skating: list[np.ndarray] = []
         generate = _evaluator_generator(generate_fn, mean, std, skating, len(batches),
                                         joints_num=joints_num, foot_joints=foot_joints)
@@ -245,9 +240,7 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
             diversity_times=cfg.diversity_times, mm_num_texts=cfg.mm_num_texts,
             mm_repeats=cfg.mm_repeats, mm_times=cfg.mm_times)
         result["foot_skating_ratio"] = float(np.concatenate(skating).mean())
-        result["gt_foot_skating_ratio"] = float(np.concatenate([np.asarray(_skating(
-            jnp.asarray(b["raw"]), jnp.asarray(b["lengths"]), joints_num=joints_num,
-            foot_joints=foot_joints)) for b in batches]).mean())
+        result["gt_foot_skating_ratio"] = gt_skating
         per_repeat.append(result)
     aggregated = protocol.aggregate(per_repeat)
     generation, ground_truth = {}, {}
@@ -351,9 +344,9 @@ def evaluate_run(run_dir: str | Path, data_dir: str | Path, *,
         evaluator if evaluator is not None else _required(eval_config, "evaluator_checkpoint"),
         dim_pose=dim_pose)
     word_vectorizer = _check_vectorizer(word_vectorizer, evaluator)
+    # Checked there: float32 [dim_pose] vectors, std > 0.
     mean, std = load_evaluator_stats(_required(eval_config, "evaluator_mean"),
                                      _required(eval_config, "evaluator_std"), dim_pose=dim_pose)
-    mean, std = _check_stats(mean, std, dim_pose)
     dataset = MotionDataset.load(data_dir, config.data, split)
     if dataset.config.feature_dim != dim_pose:
         raise ValueError(f"{data_dir}: {dataset.config.feature_dim}-dim features, the run has "
