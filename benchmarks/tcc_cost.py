@@ -28,6 +28,7 @@ median (9.7 GFLOP, ~83 GFLOP/s matmul); B=256: 25.9 s and 20.6 GiB.
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
@@ -117,7 +118,7 @@ def main() -> None:
     args = _common.parse_args(__doc__.splitlines()[0], lambda p: (
         p.add_argument("--rss", action="store_true",
                        help="run each case in a fresh process and record its max RSS"),
-        p.add_argument("--case", default=None, help=argparse_hidden())))
+        p.add_argument("--case", default=None, help=argparse.SUPPRESS)))
     repeats = 1 if args.smoke else args.repeats
     if args.case is not None:  # child process of --rss
         print(json.dumps(run_case(json.loads(args.case), repeats)))
@@ -156,11 +157,6 @@ def main() -> None:
     _common.emit("tcc_cost", args, results, machine=machine,
                  extra={"official_reference": {f"B{k[0]}_N{k[1]}_D{k[2]}": v
                                                for k, v in OFFICIAL.items()}})
-
-
-def argparse_hidden() -> str:
-    import argparse
-    return argparse.SUPPRESS
 
 
 if __name__ == "__main__":

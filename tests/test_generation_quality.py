@@ -4,10 +4,9 @@ those of the other categories (issue 6, "checked by").
 
 Distance: total variation between base-layer code histograms (generated samples vs the training
 clips of each category), on the session's shared tiny run (`tests/_shared_run.py`: 200 steps
-per stage, 6 clips per action). With 12 categories chance is 1/12; the tiny run reaches
-about 7/12 on
-this machine (see the closing note), the test asks for at least 4/12 and for the own category
-to be closer than the average other category on average.
+per stage, 6 clips per action). With 12 categories chance is 1/12; the tiny run reaches about
+7/12 on this machine (see the closing note), the test asks for at least 4/12 and for the own
+category to be closer than the average other category on average.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -86,15 +87,11 @@ class StateDictReader:
 
     def param(self, param, name: str, *, scale: float = 1.0) -> None:
         """A parameter stored as is (optionally scaled)."""
-        import jax.numpy as jnp
-
         shape = tuple(param.get_value().shape)
         param.set_value(jnp.asarray(np.float32(scale) * self.get(name, shape)))
 
     def linear(self, linear, name: str) -> None:
         """torch Linear weight (out, in) -> kernel (in, out)."""
-        import jax.numpy as jnp
-
         din, dout = linear.kernel.get_value().shape
         linear.kernel.set_value(jnp.asarray(self.get(f"{name}.weight", (dout, din)).T))
         if linear.bias is not None:
@@ -102,16 +99,12 @@ class StateDictReader:
 
     def conv(self, conv, name: str) -> None:
         """torch Conv1d weight (out, in, k) -> kernel (k, in, out)."""
-        import jax.numpy as jnp
-
         k, cin, cout = conv.kernel.get_value().shape
         conv.kernel.set_value(jnp.asarray(
             self.get(f"{name}.weight", (cout, cin, k)).transpose(2, 1, 0)))
         conv.bias.set_value(jnp.asarray(self.get(f"{name}.bias", (cout,))))
 
     def layer_norm(self, norm, name: str) -> None:
-        import jax.numpy as jnp
-
         (d,) = norm.scale.get_value().shape
         norm.scale.set_value(jnp.asarray(self.get(f"{name}.weight", (d,))))
         norm.bias.set_value(jnp.asarray(self.get(f"{name}.bias", (d,))))
