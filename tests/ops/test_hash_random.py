@@ -69,3 +69,5 @@ def test_dropout_scales_kept_values_and_keeps_the_mean():
     np.testing.assert_array_equal(drop(x), x)
     with pytest.raises(ValueError, match="rngs"):
         Dropout(0.5)(x)
+    with pytest.raises(ValueError, match="no `deterministic` flag"):
+        Dropout(0.5, deterministic=None, rngs=nnx.Rngs(0))(x)
