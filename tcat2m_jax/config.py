@@ -232,7 +232,9 @@ class GenerationConfig:
     res_cond_scale: float = 5.0
     temperature: float = 1.0
     topk_ratio: float = 0.9  # keep the top 10% of logits
-    gumbel_sample: bool = False
+    # Base-layer sampling: Gumbel-max (True, counter-hash noise, ~10x cheaper on CPU) or
+    # jax.random.categorical (False, MoMask's default multinomial path); same distribution.
+    gumbel_sample: bool = True
 
     def __post_init__(self):
         _check(self.steps >= 1, "generation", "steps", ">= 1", self.steps)

@@ -153,9 +153,11 @@ class Pipeline:
 
     def _sample_codes(self, key, cond, tokens, *, seq_len, codes=None, fixed=None):
         g = self.config.generation
+        tokens = np.asarray(tokens, np.int32)
         return _sample(self._mask, self._res, key, jnp.asarray(cond), jnp.asarray(tokens),
                        None if codes is None else jnp.asarray(codes),
                        None if fixed is None else jnp.asarray(fixed),
+                       equal_lengths=bool(np.all(tokens == tokens[0])),
                        seq_len=seq_len, steps=g.steps, cond_scale=g.cond_scale,
                        res_cond_scale=g.res_cond_scale, temperature=g.temperature,
                        topk_ratio=g.topk_ratio, gumbel=g.gumbel_sample,
@@ -347,19 +349,19 @@ def _residuals(res_split, key, cond, base, lengths, *, cond_scale, temperature, 
 
 @functools.partial(jax.jit, static_argnames=(
     "seq_len", "steps", "cond_scale", "res_cond_scale", "temperature", "topk_ratio", "gumbel",
-    "num_quantizers", "num_codes"))
+    "num_quantizers", "num_codes", "equal_lengths"))
 def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len, steps,
             cond_scale, res_cond_scale, temperature, topk_ratio, gumbel, num_quantizers,
-            num_codes):
+            num_codes, equal_lengths):
     """Base codes by MaskGIT (or inpainting when `fixed` is given), then residual layers.
-    Returns codes [B, seq_len, Q] with -1 at padded positions."""
+    Returns codes [B, seq_len, Q] with -1 at padded positions. `equal_lengths`: all `tokens`
+    are equal (checked by the caller on the host), see `masked_decode`."""
     mask_model = nnx.merge(*mask_split)
     k_base, k_res = jax.random.split(key)
-    b = cond.shape[0]
     if fixed is None:
         base = masked_decode(k_base, mask_model.decode_fn(cond), tokens, seq_len=seq_len,
                              steps=steps, cond_scale=cond_scale, temperature=temperature,
-                             topk_ratio=topk_ratio, gumbel=gumbel)
+                             topk_ratio=topk_ratio, gumbel=gumbel, equal_lengths=equal_lengths)
     else:
         base = masked_inpaint(k_base, mask_model.decode_fn(cond), codes[..., 0], fixed, tokens,
                               steps=steps, cond_scale=cond_scale, temperature=temperature,
@@ -368,7 +370,6 @@ def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len, 
                            temperature=temperature, topk_ratio=topk_ratio,
                            num_quantizers=num_quantizers, num_codes=num_codes)
     valid = jnp.arange(seq_len)[None, :] < tokens[:, None]
-    del b
     return jnp.where(valid[..., None], all_codes, -1)
 
 

@@ -43,6 +43,8 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.ops.linear import linear, linear_t
 
 Activation = Literal["relu", "gelu"]
 _ACTIVATIONS = ("relu", "gelu")
@@ -122,17 +124,17 @@ class MultiHeadAttention(nnx.Module):
             rngs.params(), (3 * embed_dim, embed_dim), jnp.float32, -bound, bound))
         self.in_proj_bias = nnx.Param(jnp.zeros((3 * embed_dim,), jnp.float32)) if use_bias \
             else None
-        self.out_proj = nnx.Linear(embed_dim, embed_dim, use_bias=use_bias,
+        self.out_proj = Linear(embed_dim, embed_dim, use_bias=use_bias,
                                    bias_init=nnx.initializers.zeros, rngs=rngs)
         self.dropout = Dropout(dropout, rngs=rngs)
 
-    def _project(self, x: jax.Array, index: int, pre: nnx.Linear | None = None) -> jax.Array:
-        """x [B, N, D] (or [B, N, C] through `pre`) -> the q/k/v heads [B, H, N, Dh].
+    def _weights(self, index: int, pre: nnx.Linear | None = None):
+        """(w [D, D_in] torch layout, bias [D] | None) of the q (0), k (1) or v (2) projection.
 
-        With `pre` (a Linear C -> D applied to x first), the two maps are folded into one
-        C -> D map: (x W_pre + b_pre) W^T + b = x (W_pre W^T) + (b_pre W^T + b). Same values
-        to float rounding, but C x D instead of D x D multiply-adds per row (the KCB's 48-dim
-        contact memory: ~10x fewer for its keys and values).
+        With `pre` (a Linear C -> D applied to the input first), the two maps are folded into
+        one C -> D map: (x W_pre + b_pre) W^T + b = x (W_pre W^T) + (b_pre W^T + b). Same
+        values to float rounding, but C x D instead of D x D multiply-adds per row (the KCB's
+        48-dim contact memory: ~10x fewer for its keys and values).
         """
         d = self.embed_dim
         w = self.in_proj_weight[...][index * d:(index + 1) * d]  # [D_out, D_in] (torch)
@@ -142,11 +144,67 @@ class MultiHeadAttention(nnx.Module):
             pre_bias = pre.bias[...] @ w.T if pre.bias is not None else 0.0
             w = w @ pre.kernel[...].T  # [D, C]
             bias = pre_bias if bias is None else bias + pre_bias
-        y = x @ w.T
-        if bias is not None:
-            y = y + bias[None, None]
+        return w, bias
+
+    def _project(self, x: jax.Array, index: int, pre: nnx.Linear | None = None) -> jax.Array:
+        """x [B, N, D] (or [B, N, C] through `pre`) -> the q/k/v heads [B, H, N, Dh]."""
+        y = linear_t(x, *self._weights(index, pre))
         b, n, _ = x.shape
-        return y.reshape(b, n, self.num_heads, d // self.num_heads).transpose(0, 2, 1, 3)
+        return y.reshape(b, n, self.num_heads, self.embed_dim // self.num_heads
+                         ).transpose(0, 2, 1, 3)
+
+    def _attend_narrow_memory(self, query, memory, pre, allowed, bias):
+        """Attention to a memory [B, S, C] narrower than a head (C < Dh), exact in algebra.
+
+        Every head's keys and values are affine in the same C-dim memory m_s:
+        k_hs = K_h m_s + c_h, v_hs = V_h m_s + e_h. So
+          q_ht . k_hs = (K_h^T q_ht) . m_s + (terms constant in s: cancel in the softmax),
+          sum_s w_hts v_hs = V_h (sum_s w_hts m_s) + e_h sum_s w_hts,
+        and the query map folds into [D, H C] (K_h^T W_q,h, scaled by 1/sqrt(Dh)), the value
+        and output maps into [H C, D] (V_h^T W_o,h). Attention then runs with C-dim heads over
+        the shared memory, and no per-frame keys or values are formed. For the KCB (D 512,
+        H 8, C 48) a cross-attention costs 2 x 512 x 384 instead of 2 x 512 x 512 + 2 x 48 x 512
+        multiply-adds per frame, and its score dots are [T H, C] x [C, S] per sample.
+        Returns (out [B, T, D], weights [B, T, H, S]).
+        """
+        b, t, d = query.shape
+        h = self.num_heads
+        dh = d // h
+        c = memory.shape[-1]
+        wq, bq = self._weights(0)
+        wk, _ = self._weights(1, pre)  # key bias: constant in s, cancels
+        wv, bv = self._weights(2, pre)
+        scale = 1.0 / math.sqrt(dh)
+        wk_h = wk.reshape(h, dh, c)
+        q_map = jnp.einsum("hed,hec->dhc", wq.reshape(h, dh, d), wk_h).reshape(d, h * c)
+        q_bias = None if bq is None else jnp.einsum("he,hec->hc", bq.reshape(h, dh),
+                                                    wk_h).reshape(h * c) * scale
+        qt = linear(query, q_map * scale, q_bias).reshape(b, t, h, c)
+        scores = jnp.einsum("bthc,bsc->bths", qt, memory)
+        mask_t = lambda m: None if m is None else m.transpose(0, 2, 1, 3)  # noqa: E731
+        if bias is not None:
+            scores = scores + mask_t(bias).astype(scores.dtype)
+        if allowed is not None:
+            scores = jnp.where(mask_t(allowed), scores, jnp.finfo(scores.dtype).min)
+        weights = jax.nn.softmax(scores, axis=-1)
+        dropped = self.dropout(weights)
+        u = jnp.einsum("bths,bsc->bthc", dropped, memory).reshape(b, t, h * c)
+        wo = self.out_proj.kernel[...].reshape(h, dh, d)  # [in, out] rows grouped by head
+        out = linear(u, jnp.einsum("hec,hef->hcf", wv.reshape(h, dh, c), wo).reshape(h * c, d),
+                     None if self.out_proj.bias is None else self.out_proj.bias[...])
+        if bv is not None:
+            out = out + linear(dropped.sum(axis=-1), jnp.einsum("he,hef->hf",
+                                                                bv.reshape(h, dh), wo), None)
+        return out, weights
+
+    def _project_qkv(self, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Self-attention: x [B, N, D] -> q, k, v heads [B, H, N, Dh] from one [D, 3D] matmul."""
+        bias = None if self.in_proj_bias is None else self.in_proj_bias[...]
+        y = linear_t(x, self.in_proj_weight[...], bias)  # [B, N, 3D]
+        b, n, _ = x.shape
+        h, d = self.num_heads, self.embed_dim
+        y = y.reshape(b, n, 3, h, d // h).transpose(2, 0, 3, 1, 4)
+        return y[0], y[1], y[2]
 
     def __call__(self, query: jax.Array, key: jax.Array, value: jax.Array, *,
                  key_padding_mask: jax.Array | None = None, attn_mask: jax.Array | None = None,
@@ -155,7 +213,8 @@ class MultiHeadAttention(nnx.Module):
 
         `kv_projection`: key/value are [B, S, C] inputs of this Linear (C -> D); attending
         to `kv_projection(key)` is computed with the projection folded into the key/value
-        weights (see `_project`).
+        weights (see `_weights`), and, when key is value and C < Dh, with C-dim heads over the
+        shared memory (see `_attend_narrow_memory`).
         """
         if query.ndim != 3 or key.ndim != 3 or value.ndim != 3:
             raise ValueError(f"query/key/value: expected [B, T, D] arrays, got shapes "
@@ -168,9 +227,18 @@ class MultiHeadAttention(nnx.Module):
         s = key.shape[1]
         allowed, bias = combine_masks(b, t, s, key_padding_mask=key_padding_mask,
                                       attn_mask=attn_mask)
-        q = self._project(query, 0)
-        k = self._project(key, 1, kv_projection)
-        v = self._project(value, 2, kv_projection)
+        if (key is value and kv_projection is not None
+                and kv_dim < self.embed_dim // self.num_heads):
+            out, weights = self._attend_narrow_memory(query, key, kv_projection, allowed, bias)
+            if return_weights:
+                return out, weights.mean(axis=2)
+            return out
+        if query is key and key is value and kv_projection is None:
+            q, k, v = self._project_qkv(query)
+        else:
+            q = self._project(query, 0)
+            k = self._project(key, 1, kv_projection)
+            v = self._project(value, 2, kv_projection)
         out, weights = dot_product_attention(q, k, v, allowed=allowed, bias=bias,
                                              dropout=self.dropout)
         out = self.out_proj(out.transpose(0, 2, 1, 3).reshape(b, t, self.embed_dim))
@@ -188,8 +256,8 @@ class _FeedForwardMixin:
 
     def _init_ff(self, d_model: int, ff_dim: int, dropout: float, activation: str,
                  rngs: nnx.Rngs) -> None:
-        self.linear1 = nnx.Linear(d_model, ff_dim, rngs=rngs)
-        self.linear2 = nnx.Linear(ff_dim, d_model, rngs=rngs)
+        self.linear1 = Linear(d_model, ff_dim, rngs=rngs)
+        self.linear2 = Linear(ff_dim, d_model, rngs=rngs)
         self.dropout = Dropout(dropout, rngs=rngs)
         self.activation = activation
 

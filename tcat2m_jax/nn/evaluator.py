@@ -32,13 +32,15 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from tcat2m_jax.nn.linear import Linear
+
 _xavier = nnx.initializers.xavier_normal()
 _zeros = nnx.initializers.zeros
 
 
-def _linear(d_in: int, d_out: int, rngs: nnx.Rngs) -> nnx.Linear:
+def _linear(d_in: int, d_out: int, rngs: nnx.Rngs) -> Linear:
     """Linear with the official `init_weight` (xavier normal, zero bias)."""
-    return nnx.Linear(d_in, d_out, kernel_init=_xavier, bias_init=_zeros, rngs=rngs)
+    return Linear(d_in, d_out, kernel_init=_xavier, bias_init=_zeros, rngs=rngs)
 
 
 def _check_lengths(lengths: jax.Array, batch: int, name: str) -> jax.Array:

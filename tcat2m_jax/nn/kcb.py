@@ -33,6 +33,7 @@ from flax import nnx
 
 from tcat2m_jax.motion import get_skeleton, recover_from_ric
 from tcat2m_jax.nn.attention import TransformerDecoderLayer
+from tcat2m_jax.nn.linear import Linear
 
 CONTACT_FEATURES = 48
 
@@ -102,14 +103,14 @@ def contact_features(motion: jax.Array, joints_num: int, *,
                             vel.reshape(b, t, 12)], axis=-1)
 
 
-def torch_linear(in_dim: int, out_dim: int, *, rngs: nnx.Rngs) -> nnx.Linear:
-    """`nnx.Linear` with torch's default init (uniform +-1/sqrt(fan_in))."""
+def torch_linear(in_dim: int, out_dim: int, *, rngs: nnx.Rngs) -> Linear:
+    """`Linear` with torch's default init (uniform +-1/sqrt(fan_in))."""
     bound = 1.0 / math.sqrt(in_dim)
 
     def init(key, shape, dtype=jnp.float32):
         return jax.random.uniform(key, shape, dtype, -bound, bound)
 
-    return nnx.Linear(in_dim, out_dim, kernel_init=init, bias_init=init, rngs=rngs)
+    return Linear(in_dim, out_dim, kernel_init=init, bias_init=init, rngs=rngs)
 
 
 class KinematicConstraintBlock(nnx.Module):

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.nn.linear import Linear
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -31,12 +32,12 @@ class LengthEstimator(nnx.Module):
                              f"{text_dim}, {num_classes}, {hidden}")
         self.text_dim = text_dim
         sizes = (text_dim, hidden, hidden // 2, hidden // 4)
-        self.linears = nnx.List([nnx.Linear(a, b, kernel_init=_normal, rngs=rngs)
+        self.linears = nnx.List([Linear(a, b, kernel_init=_normal, rngs=rngs)
                                  for a, b in zip(sizes[:-1], sizes[1:], strict=True)])
         self.norms = nnx.List([nnx.LayerNorm(b, epsilon=1e-5, use_fast_variance=False, rngs=rngs)
                                for b in sizes[1:]])
         self.dropout = Dropout(dropout, rngs=rngs)
-        self.head = nnx.Linear(sizes[-1], num_classes, kernel_init=_normal, rngs=rngs)
+        self.head = Linear(sizes[-1], num_classes, kernel_init=_normal, rngs=rngs)
 
     def __call__(self, text_emb: jax.Array) -> jax.Array:
         """text_emb [B, E] -> logits [B, num_classes]."""

@@ -32,6 +32,7 @@ from flax import nnx
 from tcat2m_jax.config import TransformerConfig
 from tcat2m_jax.nn.attention import TransformerEncoderLayer
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.nn.linear import Linear
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -49,8 +50,8 @@ def sinusoidal_positions(n: int, d: int) -> np.ndarray:
     return pe
 
 
-def linear(d_in: int, d_out: int, rngs: nnx.Rngs, *, use_bias: bool = True) -> nnx.Linear:
-    return nnx.Linear(d_in, d_out, use_bias=use_bias, kernel_init=_normal, rngs=rngs)
+def linear(d_in: int, d_out: int, rngs: nnx.Rngs, *, use_bias: bool = True) -> Linear:
+    return Linear(d_in, d_out, use_bias=use_bias, kernel_init=_normal, rngs=rngs)
 
 
 class InputProcess(nnx.Module):
@@ -188,13 +189,20 @@ class MaskTransformer(nnx.Module):
         return out[b:] + cond_scale * (out[:b] - out[b:])
 
     def decode_fn(self, cond: jax.Array, cond_mask: jax.Array | None = None):
-        """The `(ids [B' , N], drop_cond [B']) -> logits` callback of `masked_decode`, where
-        B' is B or 2B (the sampler's [cond; uncond] rows); padding is `ids == pad_id`."""
+        """The `(ids [R, N], drop_cond [R]) -> logits` callback of `masked_decode`: row r is
+        sample r mod B (R is B, B + 1 or 2B: the sampler's [cond; uncond] rows); padding is
+        `ids == pad_id`."""
 
         def fn(ids, drop_cond):
-            reps = ids.shape[0] // cond.shape[0]
-            c = jnp.concatenate([cond] * reps, axis=0)
-            m = None if cond_mask is None else jnp.concatenate([cond_mask] * reps, axis=0)
+            rows = ids.shape[0]
+            c = repeat_rows(cond, rows)
+            m = None if cond_mask is None else repeat_rows(cond_mask, rows)
             return self.logits(ids, c, ids == self.pad_id, force_mask=drop_cond, cond_mask=m)
 
         return fn
+
+
+def repeat_rows(x: jax.Array, rows: int) -> jax.Array:
+    """x [B, ...] -> [rows, ...] with row r = x[r mod B]."""
+    reps = -(-rows // x.shape[0])
+    return jnp.concatenate([x] * reps, axis=0)[:rows]

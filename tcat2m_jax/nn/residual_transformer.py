@@ -35,7 +35,13 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.config import TransformerConfig
-from tcat2m_jax.nn.mask_transformer import ConditionedEncoder, InputProcess, OutputProcess, linear
+from tcat2m_jax.nn.mask_transformer import (
+    ConditionedEncoder,
+    InputProcess,
+    OutputProcess,
+    linear,
+    repeat_rows,
+)
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -149,13 +155,13 @@ class ResidualTransformer(nnx.Module):
     __call__ = logits
 
     def decode_fn(self, cond: jax.Array, cond_mask: jax.Array | None = None):
-        """The `(codes [B', N, Q], q, drop_cond [B']) -> logits` callback of `residual_decode`;
-        padding is `codes[..., 0] == pad_id`."""
+        """The `(codes [R, N, Q], q, drop_cond [R]) -> logits` callback of `residual_decode`
+        (row r is sample r mod B); padding is `codes[..., 0] == pad_id`."""
 
         def fn(codes, q, drop_cond):
-            reps = codes.shape[0] // cond.shape[0]
-            c = jnp.concatenate([cond] * reps, axis=0)
-            m = None if cond_mask is None else jnp.concatenate([cond_mask] * reps, axis=0)
+            rows = codes.shape[0]
+            c = repeat_rows(cond, rows)
+            m = None if cond_mask is None else repeat_rows(cond_mask, rows)
             return self.logits(codes, q, c, codes[..., 0] == self.pad_id, force_mask=drop_cond,
                                cond_mask=m)
 

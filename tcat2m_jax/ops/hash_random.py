@@ -2,6 +2,8 @@
 
     hash_bits(key, shape) -> uint32 [*shape]
     hash_bernoulli(key, p, shape) -> bool [*shape]   (True with probability p, to 2^-32)
+    hash_uniform(key, shape, dtype=float32) -> [*shape] in the open interval (0, 1)
+    hash_gumbel(key, shape, dtype=float32) -> [*shape] standard Gumbel noise
 
 Why: on XLA:CPU `jax.random.bernoulli` with the default threefry2x32 key costs ~16 ns per
 element (measured: 67 ms for a [32, 64, 2048] mask on the 2-core project machine; `rbg` 43 ms),
@@ -13,7 +15,9 @@ cryptographic generator, only uniform, independent-looking bits that are a pure 
 
     h = mix(mix(c + k0) ^ k1)
 
-One fused elementwise loop: 6 ms for the same mask (11x faster than threefry). Two keys that
+One fused elementwise loop: 6 ms for the same mask (11x faster than threefry). The same bits
+give the Gumbel noise of token sampling (`ops.sampling`): `jax.random.gumbel` took 21 ms per
+[32, 49, 512] draw, 15 draws per generated batch. Two keys that
 share k0 but not k1 give unrelated streams; streams are never shifted copies of each other
 unless both words collide. Deterministic in the key, so training resumes bit for bit.
 """
@@ -24,9 +28,9 @@ import math
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, UInt32
+from jaxtyping import Array, Bool, Float, UInt32
 
-__all__ = ["hash_bits", "hash_bernoulli"]
+__all__ = ["hash_bits", "hash_bernoulli", "hash_uniform", "hash_gumbel"]
 
 _M1 = 0x7FEB352D
 _M2 = 0x846CA68B
@@ -59,3 +63,16 @@ def hash_bernoulli(key: jax.Array, p: float, shape: tuple[int, ...]) -> Bool[Arr
         return jnp.ones(shape, jnp.bool_)
     threshold = jnp.uint32(min(2**32 - 1, round(p * 2**32)))
     return hash_bits(key, shape) < threshold
+
+
+def hash_uniform(key: jax.Array, shape: tuple[int, ...],
+                 dtype=jnp.float32) -> Float[Array, "*S"]:
+    """Uniform floats in the open interval (0, 1): the top 24 bits, centred in their bin
+    ((m + 0.5) / 2^24), so neither 0 nor 1 occurs and log(u), log(1 - u) stay finite."""
+    m = (hash_bits(key, shape) >> 8).astype(dtype)
+    return (m + 0.5) * jnp.asarray(2.0**-24, dtype)
+
+
+def hash_gumbel(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> Float[Array, "*S"]:
+    """Standard Gumbel noise -log(-log(u)), u from `hash_uniform` (|values| < 17.4)."""
+    return -jnp.log(-jnp.log(hash_uniform(key, shape, dtype)))

@@ -4,15 +4,17 @@
     sample_logits(key, logits [..., K], *, temperature, gumbel) -> ids [...]
     classifier_free_guidance(cond, uncond, scale) -> uncond + scale * (cond - uncond)
     masked_decode(key, logits_fn, lengths [B], *, seq_len, steps, cond_scale, temperature,
-                  topk_ratio, ...) -> codes [B, N]
+                  topk_ratio, equal_lengths=False, ...) -> codes [B, N]
     masked_inpaint(key, logits_fn, codes [B, N], fixed [B, N], lengths [B], ...) -> codes [B, N]
     residual_decode(key, logits_fn, base_codes [B, N], lengths [B], *, num_quantizers, ...)
         -> codes [B, N, Q]
 
 Logits callbacks see the conditioned and the unconditioned batch in ONE call (rows 0..B-1 keep
-the condition, rows B..2B-1 drop it), so a transformer runs once per step:
+the condition, rows B..2B-1 drop it), so a transformer runs once per step. Row r belongs to
+sample r mod B; the first step of `masked_decode(..., equal_lengths=True)` passes B + 1 rows
+(one unconditioned row shared by all samples):
 
-    MaskLogitsFn:     (ids [2B, N] int, drop_cond [2B] bool) -> logits [2B, N, K]
+    MaskLogitsFn:     (ids [R, N] int, drop_cond [R] bool) -> logits [R, N, K], R in {B, B+1, 2B}
     ResidualLogitsFn: (codes [2B, N, Q] int, q int32 scalar, drop_cond [2B] bool)
                       -> logits [2B, N, K'] (K' >= K; only the first K classes are sampled)
 
@@ -33,8 +35,10 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from tcat2m_jax.ops.hash_random import hash_gumbel
 from tcat2m_jax.ops.masking import cosine_schedule, lengths_to_mask, lowest_k_mask, num_masked
 
 __all__ = ["top_k_filter", "sample_logits", "classifier_free_guidance", "masked_decode",
@@ -64,13 +68,15 @@ def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: 
                   gumbel: bool = True) -> Int[Array, "*B"]:
     """Draw ids from softmax(logits / temperature); temperature 0 gives the argmax.
 
-    `gumbel=True`: argmax(logits / temperature + Gumbel noise) (MoMask's `gumbel_sample`);
-    `gumbel=False`: `jax.random.categorical` on logits / temperature (MoMask's multinomial path).
-    Both draw from the same distribution.
+    `gumbel=True`: argmax(logits / temperature + Gumbel noise) (MoMask's `gumbel_sample`), the
+    noise from the counter hash of `ops.hash_random` (2 ms per [32, 49, 512] draw against
+    21 ms for threefry on the project's CPU); `gumbel=False`: `jax.random.categorical` on
+    logits / temperature (MoMask's multinomial path; threefry). Both draw from the same
+    distribution.
     """
     scaled = logits / jnp.maximum(jnp.asarray(temperature, logits.dtype), 1e-10)
     if gumbel:
-        return jnp.argmax(scaled + jax.random.gumbel(key, logits.shape, logits.dtype), axis=-1)
+        return jnp.argmax(scaled + hash_gumbel(key, logits.shape, logits.dtype), axis=-1)
     return jax.random.categorical(key, scaled, axis=-1)
 
 
@@ -87,15 +93,25 @@ def decode_schedule(lengths: Int[Array, " B"], steps: int) -> Int[Array, "S B"]:
                                                                     lengths.shape))
 
 
-def _guided(logits_fn, x, cond_scale):
-    """`logits_fn(x, drop_cond)` once on the [cond; uncond] rows of x [B, ...], combined."""
+def _unguided(cond_scale) -> bool:
+    return isinstance(cond_scale, (int, float)) and cond_scale == 1
+
+
+def _guided(logits_fn, x, cond_scale, *, shared_uncond=False):
+    """`logits_fn(x, drop_cond)` once on the [cond; uncond] rows of x [B, ...], combined.
+
+    `shared_uncond`: every row's unconditioned input is the same (x[0]), so the unconditioned
+    half is one row, broadcast: B + 1 rows instead of 2B.
+    """
     b = x.shape[0]
-    if isinstance(cond_scale, (int, float)) and cond_scale == 1:
+    if _unguided(cond_scale):
         return logits_fn(x, jnp.zeros((b,), bool))
-    drop = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
-    logits = logits_fn(jnp.concatenate([x, x], axis=0), drop)
-    if logits.shape[0] != 2 * b:
-        raise ValueError(f"logits_fn: expected logits with leading dim 2B={2 * b} "
+    u = 1 if shared_uncond else b
+    drop = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((u,), bool)])
+    logits = logits_fn(jnp.concatenate([x, x[:u]], axis=0), drop)
+    if logits.shape[0] != b + u:
+        rows = "B+1" if shared_uncond else "2B"
+        raise ValueError(f"logits_fn: expected logits with leading dim {rows}={b + u} "
                          f"([cond; uncond] rows), got shape {logits.shape}")
     return classifier_free_guidance(logits[:b], logits[b:], cond_scale)
 
@@ -113,13 +129,18 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
                    fixed: Bool[Array, "B N"], lengths: Int[Array, " B"], *, steps: int = 10,
                    cond_scale: float = 4.0, temperature: float = 1.0, topk_ratio: float = 0.9,
                    gumbel: bool = False, num_codes: int | None = None,
-                   mask_id: int | None = None, pad_id: int | None = None) -> Int[Array, "B N"]:
+                   mask_id: int | None = None, pad_id: int | None = None,
+                   identical_first_step: bool = False) -> Int[Array, "B N"]:
     """Regenerate the valid, non-`fixed` tokens of `codes`; fixed tokens never change.
 
     Each sample's free positions F_b (valid and not fixed) start masked; at step s the
     round(gamma(s/(steps-1)) * |F_b|) least confident of them (at least one) are re-masked and
     re-predicted. Positions >= lengths[b] are `pad_id` in the result. `num_codes` (K) defaults
     to the callback's logits size; `mask_id` to K, `pad_id` to K+1.
+
+    `identical_first_step` (static): the first step's input ids are the same in every row
+    (`masked_decode` with equal lengths), so its unconditioned pass runs on one row (B + 1
+    rows instead of 2B; ~5% of the base layer's cost at B = 32, same result).
     """
     _check_common(steps, temperature, topk_ratio)
     if codes.ndim != 2:
@@ -145,12 +166,12 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
     scores = jnp.where(free, 0.0, jnp.inf)
     counts = decode_schedule(free.sum(axis=1).astype(jnp.int32), steps)  # [S, B]
 
-    def body(step, carry):
+    def body(step, carry, *, shared_uncond=False):
         ids, scores = carry
         is_mask = lowest_k_mask(scores, counts[step], free)
         ids = jnp.where(is_mask, mask_id, ids)
-        logits = _guided(logits_fn, ids, cond_scale)[..., :num_codes]
-        logits = logits.astype(jnp.float32)
+        logits = _guided(logits_fn, ids, cond_scale, shared_uncond=shared_uncond)
+        logits = logits[..., :num_codes].astype(jnp.float32)
         pred = sample_logits(jax.random.fold_in(key, step), top_k_filter(logits, topk_ratio),
                              temperature=temperature, gumbel=gumbel).astype(jnp.int32)
         ids = jnp.where(is_mask, pred, ids)
@@ -159,7 +180,12 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
         scores = jnp.where(is_mask, conf, jnp.inf)
         return ids, scores
 
-    ids, _ = jax.lax.fori_loop(0, steps, body, (ids, scores))
+    first = 0
+    carry = (ids, scores)
+    if identical_first_step and b > 1 and not _unguided(cond_scale):
+        carry = body(0, carry, shared_uncond=True)
+        first = 1
+    ids, _ = jax.lax.fori_loop(first, steps, body, carry)
     return ids
 
 
@@ -167,20 +193,29 @@ def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, "
                   seq_len: int, steps: int = 10, cond_scale: float = 4.0,
                   temperature: float = 1.0, topk_ratio: float = 0.9, gumbel: bool = False,
                   num_codes: int | None = None, mask_id: int | None = None,
-                  pad_id: int | None = None) -> Int[Array, "B N"]:
+                  pad_id: int | None = None, equal_lengths: bool = False) -> Int[Array, "B N"]:
     """Generate base-layer codes [B, N=seq_len] from all-masked sequences of `lengths` tokens.
 
     See the module docstring for the callback and the schedule; padded positions are `pad_id`
-    (default K+1) in the result.
+    (default K+1) in the result. `equal_lengths` (static): every row has the same length, so
+    the first step's unconditioned pass is computed once (see `masked_inpaint`); a concrete
+    `lengths` that breaks the promise raises.
     """
     if lengths.ndim != 1:
         raise ValueError(f"lengths: expected a [B] int array, got shape {lengths.shape}")
+    if equal_lengths:
+        try:
+            concrete = np.asarray(lengths)
+        except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+            concrete = None  # traced: the caller's promise
+        if concrete is not None and np.any(concrete != concrete[:1]):
+            raise ValueError(f"lengths: equal_lengths=True but the lengths differ: {concrete}")
     b = lengths.shape[0]
     return masked_inpaint(key, logits_fn, jnp.zeros((b, seq_len), jnp.int32),
                           jnp.zeros((b, seq_len), bool), lengths, steps=steps,
                           cond_scale=cond_scale, temperature=temperature,
                           topk_ratio=topk_ratio, gumbel=gumbel, num_codes=num_codes,
-                          mask_id=mask_id, pad_id=pad_id)
+                          mask_id=mask_id, pad_id=pad_id, identical_first_step=equal_lengths)
 
 
 def residual_decode(key: jax.Array, logits_fn: ResidualLogitsFn, base_codes: Int[Array, "B N"],

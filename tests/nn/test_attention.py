@@ -190,6 +190,33 @@ def test_decoder_memory_projection_is_folded_exactly(norm_first):
         layer.multihead_attn(x, proj(c), proj(c), kv_projection=proj)
 
 
+def test_narrow_memory_attention_matches_explicit_keys_and_values():
+    """C < Dh memory: C-dim heads over the shared memory == attending to proj(memory),
+    with padding, a float mask and the returned weights; under dropout the value bias is
+    scaled by the kept weight mass (rate 1 keeps nothing: only the output bias remains)."""
+    m = _perturb(MultiHeadAttention(D, H, rngs=nnx.Rngs(3)))
+    proj = _perturb(nnx.Linear(3, D, rngs=nnx.Rngs(4)))
+    assert 3 < D // H
+    c = jax.random.normal(jax.random.key(5), (B, S, 3))
+    x, _ = _inputs(6)
+    pad = jnp.zeros((B, S), bool).at[0, -2:].set(True)
+    float_mask = jax.random.normal(jax.random.key(7), (T, S))
+    run = jax.jit(lambda x, c, **kw: m(x, c, c, key_padding_mask=pad, attn_mask=float_mask,
+                                       return_weights=True, **kw))
+    out, w = run(x, c, kv_projection=proj)
+    ref_out, ref_w = jax.jit(lambda x, c: m(x, proj(c), proj(c), key_padding_mask=pad,
+                                            attn_mask=float_mask, return_weights=True))(x, c)
+    np.testing.assert_allclose(out, ref_out, atol=2e-6, rtol=2e-6)
+    np.testing.assert_allclose(w, ref_w, atol=2e-6, rtol=2e-6)
+    assert np.all(np.asarray(w)[0, :, -2:] == 0)
+    dropped = MultiHeadAttention(D, H, dropout=1.0, rngs=nnx.Rngs(3))
+    dropped.in_proj_bias[...] = m.in_proj_bias[...] + 1.0
+    dropped.out_proj.bias[...] = jnp.arange(D, dtype=jnp.float32)
+    got = dropped(x, c, c, kv_projection=proj)
+    np.testing.assert_allclose(got, jnp.broadcast_to(jnp.arange(D, dtype=jnp.float32), got.shape),
+                               atol=1e-6)
+
+
 def test_dropout_active_in_train_and_off_in_eval():
     layer = TransformerEncoderLayer(D, H, ff_dim=16, dropout=0.5, rngs=nnx.Rngs(0))
     x, _ = _inputs()

@@ -125,6 +125,33 @@ def test_masked_count_follows_schedule_and_remasks_least_confident():
     assert np.all(np.asarray(out)[np.arange(10)[None] < lengths[:, None]] == 2)
 
 
+def test_equal_lengths_shares_the_first_unconditioned_pass():
+    """Same codes as the plain decode; the first call gets B + 1 rows, the others 2B."""
+    shapes = []
+
+    def fn(ids, drop_cond):
+        jax.debug.callback(lambda s: shapes.append(tuple(s)), jnp.asarray(ids.shape),
+                           ordered=True)
+        # Row-wise logits that depend on the ids, the position and the condition flag.
+        seen = jnp.cumsum(jax.nn.one_hot(ids, K + 2)[..., :K], axis=1)
+        pos = jnp.arange(ids.shape[1], dtype=jnp.float32)[None, :, None]
+        flag = jnp.where(drop_cond, 0.7, -0.3)[:, None, None]
+        return jnp.sin(3.0 * seen + pos * jnp.arange(K)[None, None] + flag)
+
+    lengths = jnp.array([8, 8, 8, 8])
+    run = jax.jit(lambda key, eq: masked_decode(key, fn, lengths, seq_len=8, steps=5,
+                                                cond_scale=3.0, gumbel=True,
+                                                equal_lengths=eq), static_argnums=1)
+    for seed in range(3):
+        shapes.clear()
+        shared = np.asarray(run(jax.random.key(seed), True))
+        jax.effects_barrier()
+        assert shapes == [(5, 8)] + [(8, 8)] * 4
+        np.testing.assert_array_equal(shared, np.asarray(run(jax.random.key(seed), False)))
+    with pytest.raises(ValueError, match="equal_lengths=True but the lengths differ"):
+        masked_decode(jax.random.key(0), fn, jnp.array([8, 7]), seq_len=8, equal_lengths=True)
+
+
 def test_guidance_uses_the_drop_cond_half():
     def fn(ids, drop_cond):
         pref = jnp.where(drop_cond, 2, 1)  # cond prefers code 1, uncond code 2

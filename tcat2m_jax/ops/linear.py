@@ -1,0 +1,88 @@
+"""Dense maps whose weight gradients are laid out for XLA:CPU's fast dot. Pure.
+
+    linear(x [..., I], kernel [I, O], bias [O] | None) -> [..., O]    x @ kernel + bias
+    linear_t(x [..., I], weight [O, I], bias [O] | None) -> [..., O]  x @ weight.T + bias
+    row_contract(a [N, P], b [N, Q]) -> [P, Q]                         a^T b
+
+Values and gradients are those of the plain expressions (same math, float rounding aside); only
+the weight gradient's dot is arranged differently. A weight gradient contracts the N = batch x
+frames rows of the input and of the output gradient. XLA:CPU runs that dot ~25% slower when its
+output has more rows than columns (measured here on 2 cores, float32, N = 2048-3200 rows:
+[1024, 384] outputs at 56 GFLOP/s against 77 for [384, 1024]; [2048, 512] 60 against 73).
+`row_contract` therefore computes the wider orientation and transposes the (small) result,
+behind an optimisation barrier so that XLA cannot fold the transpose back into the dot. The
+tokenizer's KCB training step went from 6.59 to 6.10 s and the masked transformer's from
+3.15 to 2.94 s with this alone.
+
+The gradients are custom reverse-mode rules (`jax.custom_vjp`): `jax.grad`/`vjp`/`vmap` work,
+forward-mode (`jvp`, `jacfwd`) does not.
+"""
+
+from __future__ import annotations
+
+import jax
+from jaxtyping import Array, Float
+
+__all__ = ["linear", "linear_t", "row_contract"]
+
+_ROWS = (((0,), (0,)), ((), ()))  # contract the leading axis of both operands
+
+
+def row_contract(a: Float[Array, "N P"], b: Float[Array, "N Q"]) -> Float[Array, "P Q"]:
+    """a^T b, computed as (b^T a)^T when P > Q (see the module docstring)."""
+    if a.shape[0] != b.shape[0]:
+        raise ValueError(f"row_contract: expected operands with the same rows, got shapes "
+                         f"{a.shape} and {b.shape}")
+    if a.shape[1] > b.shape[1]:
+        return jax.lax.optimization_barrier(jax.lax.dot_general(b, a, _ROWS)).T
+    return jax.lax.dot_general(a, b, _ROWS)
+
+
+def _add_bias(y, bias):
+    if bias is None:
+        return y
+    return y + bias.reshape((1,) * (y.ndim - 1) + (-1,))
+
+
+def _bias_grad(dy2, bias):
+    return None if bias is None else dy2.sum(axis=0).astype(bias.dtype)
+
+
+@jax.custom_vjp
+def linear(x: Float[Array, "*B I"], kernel: Float[Array, "I O"],
+           bias: Float[Array, " O"] | None) -> Float[Array, "*B O"]:
+    """x @ kernel + bias (`nnx.Linear` layout: kernel [in, out])."""
+    return _add_bias(x @ kernel, bias)
+
+
+def _linear_fwd(x, kernel, bias):
+    return linear(x, kernel, bias), (x, kernel, bias)
+
+
+def _linear_bwd(res, dy):
+    x, kernel, bias = res
+    x2, dy2 = x.reshape(-1, kernel.shape[0]), dy.reshape(-1, kernel.shape[1])
+    return dy @ kernel.T, row_contract(x2, dy2), _bias_grad(dy2, bias)
+
+
+linear.defvjp(_linear_fwd, _linear_bwd)
+
+
+@jax.custom_vjp
+def linear_t(x: Float[Array, "*B I"], weight: Float[Array, "O I"],
+             bias: Float[Array, " O"] | None) -> Float[Array, "*B O"]:
+    """x @ weight.T + bias (torch layout: weight [out, in])."""
+    return _add_bias(x @ weight.T, bias)
+
+
+def _linear_t_fwd(x, weight, bias):
+    return linear_t(x, weight, bias), (x, weight, bias)
+
+
+def _linear_t_bwd(res, dy):
+    x, weight, bias = res
+    x2, dy2 = x.reshape(-1, weight.shape[1]), dy.reshape(-1, weight.shape[0])
+    return dy @ weight, row_contract(dy2, x2), _bias_grad(dy2, bias)
+
+
+linear_t.defvjp(_linear_t_fwd, _linear_t_bwd)
