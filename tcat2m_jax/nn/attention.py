@@ -44,6 +44,7 @@ from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.ops.gelu import gelu
 from tcat2m_jax.ops.linear import linear, linear_t
 
 Activation = Literal["relu", "gelu"]
@@ -54,7 +55,7 @@ def _activation(name: str):
     if name == "relu":
         return jax.nn.relu
     if name == "gelu":
-        return lambda x: jax.nn.gelu(x, approximate=False)
+        return gelu
     raise ValueError(f"activation: expected one of {_ACTIVATIONS}, got {name!r}")
 
 

@@ -33,6 +33,7 @@ from tcat2m_jax.config import TransformerConfig
 from tcat2m_jax.nn.attention import TransformerEncoderLayer
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.ops.gelu import gelu
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -74,7 +75,7 @@ class OutputProcess(nnx.Module):
         self.poseFinal = linear(latent_dim, d_out, rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
-        return self.poseFinal(self.LayerNorm(jax.nn.gelu(self.dense(x), approximate=False)))
+        return self.poseFinal(self.LayerNorm(gelu(self.dense(x))))
 
 
 def drop_condition(cond: jax.Array, force_mask) -> jax.Array:

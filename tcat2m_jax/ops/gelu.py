@@ -1,0 +1,47 @@
+"""Exact (erf) GELU with a cheap backward pass. Pure.
+
+    gelu(x) -> x * Phi(x) = x * (1 + erf(x / sqrt(2))) / 2          (torch's `F.gelu`, "none")
+
+The forward is torch's formula (`jax.nn.gelu(approximate=False)` uses erfc instead, which
+XLA:CPU evaluates ~2x slower: 6.3 vs 2.8 ms on a [64, 51, 1024] activation here). The custom
+reverse rule reuses Phi(x) from the forward and needs one exp for the density:
+d/dx = Phi(x) + x exp(-x^2 / 2) / sqrt(2 pi). Values agree with `jax.nn.gelu` to 5e-7
+absolute in float32. Reverse-mode only (`jax.custom_vjp`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+__all__ = ["gelu"]
+
+_SQRT_HALF = 1.0 / math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+def _cdf(x):
+    return 0.5 * (1.0 + jax.lax.erf(x * jnp.asarray(_SQRT_HALF, x.dtype)))
+
+
+@jax.custom_vjp
+def gelu(x: Float[Array, "*S"]) -> Float[Array, "*S"]:
+    """x * Phi(x), Phi the standard normal CDF (erf form)."""
+    return x * _cdf(x)
+
+
+def _gelu_fwd(x):
+    cdf = _cdf(x)
+    return x * cdf, (x, cdf)
+
+
+def _gelu_bwd(res, g):
+    x, cdf = res
+    density = jnp.exp(-0.5 * x * x) * jnp.asarray(_INV_SQRT_2PI, x.dtype)
+    return (g * (cdf + x * density),)
+
+
+gelu.defvjp(_gelu_fwd, _gelu_bwd)
