@@ -2,6 +2,7 @@
 
 API (all inputs batch-first, `[B, T, D]`; T query/target frames, S key/memory frames):
 
+    masked_softmax(scores [..., S], *, allowed=None, bias=None) -> weights [..., S]
     dot_product_attention(q [B, H, T, Dh], k [B, H, S, Dh], v [B, H, S, Dh], *, allowed=None,
                           bias=None, dropout=None) -> (out [B, H, T, Dh], weights [B, H, T, S])
     combine_masks(batch, t, s, *, key_padding_mask=None, attn_mask=None)
@@ -88,6 +89,18 @@ def combine_masks(batch: int, t: int, s: int, *, key_padding_mask: jax.Array | N
     return allowed, bias
 
 
+def masked_softmax(scores: jax.Array, *, allowed: jax.Array | None = None,
+                   bias: jax.Array | None = None) -> jax.Array:
+    """softmax over the last (key) axis of `scores + bias`, blocked keys (`allowed` False)
+    excluded; `allowed` and `bias` broadcast to `scores`. Rows with no allowed key get uniform
+    weights (a finite fill instead of torch's NaN)."""
+    if bias is not None:
+        scores = scores + bias.astype(scores.dtype)
+    if allowed is not None:
+        scores = jnp.where(allowed, scores, jnp.finfo(scores.dtype).min)
+    return jax.nn.softmax(scores, axis=-1)
+
+
 def dot_product_attention(q: jax.Array, k: jax.Array, v: jax.Array, *,
                           allowed: jax.Array | None = None, bias: jax.Array | None = None,
                           dropout: Dropout | None = None) -> tuple[jax.Array, jax.Array]:
@@ -98,12 +111,7 @@ def dot_product_attention(q: jax.Array, k: jax.Array, v: jax.Array, *,
     weights [B, H, T, S]); rows with no allowed key get uniform weights.
     """
     scores = jnp.einsum("bhtd,bhsd->bhts", q, k) / jnp.sqrt(jnp.asarray(q.shape[-1], q.dtype))
-    if bias is not None:
-        scores = scores + bias.astype(scores.dtype)
-    if allowed is not None:
-        # A finite fill keeps fully-blocked rows finite (uniform) instead of NaN.
-        scores = jnp.where(allowed, scores, jnp.finfo(scores.dtype).min)
-    weights = jax.nn.softmax(scores, axis=-1)
+    weights = masked_softmax(scores, allowed=allowed, bias=bias)
     dropped = dropout(weights) if dropout is not None else weights
     return jnp.einsum("bhts,bhsd->bhtd", dropped, v), weights
 
@@ -126,7 +134,7 @@ class MultiHeadAttention(nnx.Module):
         self.in_proj_bias = nnx.Param(jnp.zeros((3 * embed_dim,), jnp.float32)) if use_bias \
             else None
         self.out_proj = Linear(embed_dim, embed_dim, use_bias=use_bias,
-                                   bias_init=nnx.initializers.zeros, rngs=rngs)
+                               bias_init=nnx.initializers.zeros, rngs=rngs)
         self.dropout = Dropout(dropout, rngs=rngs)
 
     def _weights(self, index: int, pre: nnx.Linear | None = None):
@@ -183,11 +191,7 @@ class MultiHeadAttention(nnx.Module):
         qt = linear(query, q_map * scale, q_bias).reshape(b, t, h, c)
         scores = jnp.einsum("bthc,bsc->bths", qt, memory)
         mask_t = lambda m: None if m is None else m.transpose(0, 2, 1, 3)  # noqa: E731
-        if bias is not None:
-            scores = scores + mask_t(bias).astype(scores.dtype)
-        if allowed is not None:
-            scores = jnp.where(mask_t(allowed), scores, jnp.finfo(scores.dtype).min)
-        weights = jax.nn.softmax(scores, axis=-1)
+        weights = masked_softmax(scores, allowed=mask_t(allowed), bias=mask_t(bias))
         dropped = self.dropout(weights)
         u = jnp.einsum("bths,bsc->bthc", dropped, memory).reshape(b, t, h * c)
         wo = self.out_proj.kernel[...].reshape(h, dh, d)  # [in, out] rows grouped by head
