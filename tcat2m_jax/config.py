@@ -232,7 +232,7 @@ class GenerationConfig:
     res_cond_scale: float = 5.0
     temperature: float = 1.0
     topk_ratio: float = 0.9  # keep the top 10% of logits
-    # Base-layer sampling: Gumbel-max (True, counter-hash noise, ~10x cheaper on CPU) or
+    # Base-layer sampling: Gumbel-max (True, counter-hash noise, ~4x cheaper on CPU) or
     # jax.random.categorical (False, MoMask's default multinomial path); same distribution.
     gumbel_sample: bool = True
 

@@ -16,8 +16,8 @@ cryptographic generator, only uniform, independent-looking bits that are a pure 
     h = mix(mix(c + k0) ^ k1)
 
 One fused elementwise loop: 6 ms for the same mask (11x faster than threefry). The same bits
-give the Gumbel noise of token sampling (`ops.sampling`): `jax.random.gumbel` took 21 ms per
-[32, 49, 512] draw, 15 draws per generated batch. Two keys that
+give the Gumbel noise of token sampling (`ops.sampling`): 2.4 ms per [32, 49, 512] draw
+against 10.5 ms for `jax.random.gumbel`, 15 draws per generated batch. Two keys that
 share k0 but not k1 give unrelated streams; streams are never shifted copies of each other
 unless both words collide. Deterministic in the key, so training resumes bit for bit.
 """

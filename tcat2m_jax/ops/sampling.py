@@ -69,10 +69,10 @@ def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: 
     """Draw ids from softmax(logits / temperature); temperature 0 gives the argmax.
 
     `gumbel=True`: argmax(logits / temperature + Gumbel noise) (MoMask's `gumbel_sample`), the
-    noise from the counter hash of `ops.hash_random` (2 ms per [32, 49, 512] draw against
-    21 ms for threefry on the project's CPU); `gumbel=False`: `jax.random.categorical` on
-    logits / temperature (MoMask's multinomial path; threefry). Both draw from the same
-    distribution.
+    noise from the counter hash of `ops.hash_random` (2.4 ms per [32, 49, 512] draw against
+    10.5 ms for threefry on the project's CPU; 15 vs 21 ms with the argmax);
+    `gumbel=False`: `jax.random.categorical` on logits / temperature (MoMask's multinomial
+    path; threefry). Both draw from the same distribution.
     """
     scaled = logits / jnp.maximum(jnp.asarray(temperature, logits.dtype), 1e-10)
     if gumbel:

@@ -15,7 +15,7 @@ import pytest
 from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
-from tcat2m_jax.ops.hash_random import hash_bernoulli, hash_bits
+from tcat2m_jax.ops.hash_random import hash_bernoulli, hash_bits, hash_gumbel, hash_uniform
 
 N = 1 << 20
 
@@ -71,3 +71,18 @@ def test_dropout_scales_kept_values_and_keeps_the_mean():
         Dropout(0.5)(x)
     with pytest.raises(ValueError, match="no `deterministic` flag"):
         Dropout(0.5, deterministic=None, rngs=nnx.Rngs(0))(x)
+
+
+def test_uniform_is_open_unit_interval_and_gumbel_has_its_moments():
+    k = jax.random.key(11)
+    u = np.asarray(jax.jit(hash_uniform, static_argnums=1)(k, (N,)))
+    assert u.dtype == np.float32 and u.min() > 0.0 and u.max() < 1.0
+    # Uniform(0, 1): mean 1/2, variance 1/12; 6 sigma of the mean.
+    np.testing.assert_allclose(u.mean(), 0.5, atol=6 * np.sqrt(1 / 12 / N))
+    np.testing.assert_allclose(u.var(), 1 / 12, rtol=0.01)
+    g = np.asarray(jax.jit(hash_gumbel, static_argnums=1)(k, (N,)))
+    assert np.all(np.isfinite(g)) and np.abs(g).max() < 17.4
+    # Standard Gumbel: mean = Euler's gamma, variance pi^2 / 6.
+    np.testing.assert_allclose(g.mean(), np.euler_gamma, atol=6 * np.sqrt(np.pi**2 / 6 / N))
+    np.testing.assert_allclose(g.var(), np.pi**2 / 6, rtol=0.02)
+    np.testing.assert_array_equal(g, np.asarray(hash_gumbel(k, (N,))))
