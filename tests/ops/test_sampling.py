@@ -150,6 +150,9 @@ def test_equal_lengths_shares_the_first_unconditioned_pass():
         np.testing.assert_array_equal(shared, np.asarray(run(jax.random.key(seed), False)))
     with pytest.raises(ValueError, match="equal_lengths=True but the lengths differ"):
         masked_decode(jax.random.key(0), fn, jnp.array([8, 7]), seq_len=8, equal_lengths=True)
+    with pytest.raises(ValueError, match=r"leading dim B\+1=5"):
+        masked_decode(jax.random.key(0), lambda ids, d: fn(ids, d)[:4], lengths, seq_len=8,
+                      equal_lengths=True)
 
 
 def test_guidance_uses_the_drop_cond_half():
