@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.ops.upsample import upsample_conv
 
 
 def _torch_uniform(fan_in: int):
@@ -91,8 +92,10 @@ class UpBlock(nnx.Module):
         self.conv = conv1d(width, width, 3, padding=1, rngs=rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:
-        h = jnp.repeat(self.res(x), self.stride, axis=1)  # nearest upsampling in time
-        return self.conv(h)
+        # nearest upsampling in time, then conv3: computed on the frames before repeating
+        bias = self.conv.bias[...] if self.conv.bias is not None else None
+        return upsample_conv(self.res(x), self.conv.kernel[...], bias, factor=self.stride,
+                             padding=1)
 
 
 def _check_input(x: jax.Array, channels: int, name: str) -> None:
