@@ -227,3 +227,18 @@ def test_bad_input_messages():
                       jnp.zeros((3, 1), int), reset="oldest")
     with pytest.raises(ValueError, match="temperature: expected > 0"):
         vq.gumbel_code(jax.random.key(0), jnp.zeros((2, 2)), jnp.zeros((3, 2)), temperature=0.0)
+
+
+def test_gumbel_code_frequencies_follow_the_softmax_of_minus_distance():
+    # 40,000 identical vectors, one key: every row gets its own noise, so the chosen codes are
+    # 40,000 independent draws from softmax(-d / T). Each frequency within 5 standard errors.
+    codebook = jnp.asarray([[0.0, 0.0], [0.5, 0.0], [1.0, 1.0], [-0.3, 0.2]])
+    z = jnp.tile(jnp.asarray([[0.1, 0.1]]), (40_000, 1))
+    codes = jax.jit(lambda k, z: vq.gumbel_code(k, z, codebook, temperature=0.5))(
+        jax.random.key(3), z)
+    d = np.sum((np.asarray(z[0]) - np.asarray(codebook)) ** 2, axis=1)
+    p = np.exp(-d / 0.5) / np.sum(np.exp(-d / 0.5))
+    freq = np.bincount(np.asarray(codes), minlength=4) / codes.size
+    np.testing.assert_array_less(np.abs(freq - p), 5 * np.sqrt(p * (1 - p) / codes.size))
+    other = vq.gumbel_code(jax.random.key(4), z, codebook, temperature=0.5)
+    assert np.mean(np.asarray(other) != np.asarray(codes)) > 0.3  # keys give different draws
