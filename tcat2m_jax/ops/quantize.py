@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
+from tcat2m_jax.ops.argmax import argmax_last
 from tcat2m_jax.ops.hash_random import hash_gumbel
 
 ResetMode = Literal["first_rows", "random"]
@@ -70,7 +71,7 @@ def nearest_code(z: Float[Array, "*batch D"], codebook: Float[Array, "K D"]
                  ) -> Int[Array, "*batch"]:
     """Index of the nearest code by squared L2 (first index on ties)."""
     flat, lead = _flat(z)
-    return jnp.argmax(-squared_distances(flat, codebook), axis=-1).astype(jnp.int32).reshape(lead)
+    return argmax_last(-squared_distances(flat, codebook)).reshape(lead)
 
 
 def gumbel_code(key: jax.Array, z: Float[Array, "*batch D"], codebook: Float[Array, "K D"], *,
@@ -81,7 +82,7 @@ def gumbel_code(key: jax.Array, z: Float[Array, "*batch D"], codebook: Float[Arr
     flat, lead = _flat(z)
     logits = -squared_distances(flat, codebook) / temperature
     noisy = logits + hash_gumbel(key, logits.shape, logits.dtype)
-    return jnp.argmax(noisy, axis=-1).astype(jnp.int32).reshape(lead)
+    return argmax_last(noisy).reshape(lead)
 
 
 def choose_code(z: Float[Array, "*batch D"], codebook: Float[Array, "K D"], *,

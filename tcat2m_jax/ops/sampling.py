@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
+from tcat2m_jax.ops.argmax import argmax_last
 from tcat2m_jax.ops.hash_random import hash_gumbel
 from tcat2m_jax.ops.masking import cosine_schedule, lengths_to_mask, lowest_k_mask, num_masked
 
@@ -70,13 +71,14 @@ def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: 
 
     `gumbel=True`: argmax(logits / temperature + Gumbel noise) (MoMask's `gumbel_sample`), the
     noise from the counter hash of `ops.hash_random` (2.4 ms per [32, 49, 512] draw against
-    10.5 ms for threefry on the project's CPU; 15 vs 21 ms with the argmax);
+    10.5 ms for threefry on the project's CPU) and the argmax from `ops.argmax.argmax_last`
+    (the draw with its argmax: 4.3 ms against 15.4 with `jnp.argmax`);
     `gumbel=False`: `jax.random.categorical` on logits / temperature (MoMask's multinomial
     path; threefry). Both draw from the same distribution.
     """
     scaled = logits / jnp.maximum(jnp.asarray(temperature, logits.dtype), 1e-10)
     if gumbel:
-        return jnp.argmax(scaled + hash_gumbel(key, logits.shape, logits.dtype), axis=-1)
+        return argmax_last(scaled + hash_gumbel(key, logits.shape, logits.dtype))
     return jax.random.categorical(key, scaled, axis=-1)
 
 
