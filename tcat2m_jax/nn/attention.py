@@ -44,6 +44,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear
 from tcat2m_jax.ops.gelu import gelu
 from tcat2m_jax.ops.linear import linear, linear_t
@@ -252,8 +253,8 @@ class MultiHeadAttention(nnx.Module):
         return out
 
 
-def _layer_norm(d: int, eps: float, rngs: nnx.Rngs) -> nnx.LayerNorm:
-    return nnx.LayerNorm(d, epsilon=eps, use_fast_variance=False, rngs=rngs)
+def _layer_norm(d: int, eps: float, rngs: nnx.Rngs) -> LayerNorm:
+    return LayerNorm(d, epsilon=eps, use_fast_variance=False, rngs=rngs)
 
 
 class _FeedForwardMixin:

@@ -32,6 +32,7 @@ from flax import nnx
 from tcat2m_jax.config import TransformerConfig
 from tcat2m_jax.nn.attention import TransformerEncoderLayer
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear
 from tcat2m_jax.ops.gelu import gelu
 
@@ -70,8 +71,7 @@ class OutputProcess(nnx.Module):
 
     def __init__(self, latent_dim: int, d_out: int, rngs: nnx.Rngs):
         self.dense = linear(latent_dim, latent_dim, rngs)
-        self.LayerNorm = nnx.LayerNorm(latent_dim, epsilon=1e-12, use_fast_variance=False,
-                                       rngs=rngs)
+        self.LayerNorm = LayerNorm(latent_dim, epsilon=1e-12, use_fast_variance=False, rngs=rngs)
         self.poseFinal = linear(latent_dim, d_out, rngs)
 
     def __call__(self, x: jax.Array) -> jax.Array:

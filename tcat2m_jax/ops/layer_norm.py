@@ -1,0 +1,65 @@
+"""LayerNorm over the last axis with a hand-written backward pass. Pure.
+
+    layer_norm(x [..., D], scale [D], bias [D], *, eps) -> [..., D]
+        (x - mean) / sqrt(var + eps) * scale + bias      (two-pass variance, as torch)
+
+Values are those of the plain expression. The backward pass is the closed form
+`dx = r (g - mean(g) - x_hat mean(g x_hat))` with `g = dy * scale`, `r = 1 / sqrt(var + eps)`,
+computed from the forward's saved `x_hat` and `r`: two row means instead of the chain that
+autodiff builds through the mean, the centring and the variance. On the 2-core project machine a
+LayerNorm's value and gradients take ~1.0-1.3 ms less at [2048, 512] (the KCB's 18 per step) and
+[3200, 384] (the transformers'), 5.2-5.7 -> 4.3 ms and 6.1-6.2 -> 4.8-5.0 ms with the loss
+around it. A custom reverse-mode rule (`jax.custom_vjp`): `grad`/`vjp`/`vmap` work, forward mode
+does not.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+__all__ = ["layer_norm"]
+
+
+def _row(v, x):  # [D] -> [1, ..., 1, D] (explicit: rank promotion raises in the tests)
+    return v.reshape((1,) * (x.ndim - 1) + (-1,))
+
+
+def _normalise(x, eps):
+    xc = x - jnp.mean(x, axis=-1, keepdims=True)
+    r = jax.lax.rsqrt(jnp.mean(xc * xc, axis=-1, keepdims=True) + eps)
+    return xc * r, r
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
+def _layer_norm(x, scale, bias, eps):
+    return _normalise(x, eps)[0] * _row(scale, x) + _row(bias, x)
+
+
+def _fwd(x, scale, bias, eps):
+    x_hat, r = _normalise(x, eps)
+    return x_hat * _row(scale, x) + _row(bias, x), (x_hat, r, scale)
+
+
+def _bwd(eps, res, dy):
+    x_hat, r, scale = res
+    g = dy * _row(scale, dy)
+    dx = r * (g - jnp.mean(g, axis=-1, keepdims=True)
+              - x_hat * jnp.mean(g * x_hat, axis=-1, keepdims=True))
+    rows = tuple(range(dy.ndim - 1))
+    return dx, jnp.sum(dy * x_hat, axis=rows), jnp.sum(dy, axis=rows)
+
+
+_layer_norm.defvjp(_fwd, _bwd)
+
+
+def layer_norm(x: Float[Array, "*B D"], scale: Float[Array, " D"], bias: Float[Array, " D"], *,
+               eps: float) -> Float[Array, "*B D"]:
+    """LayerNorm of `x` over its last axis with an affine `scale` and `bias` of shape [D]."""
+    if x.ndim < 1 or scale.shape != (x.shape[-1],) or bias.shape != (x.shape[-1],):
+        raise ValueError(f"layer_norm: expected x [..., D] with scale and bias [D], got shapes "
+                         f"{tuple(x.shape)}, {tuple(scale.shape)}, {tuple(bias.shape)}")
+    return _layer_norm(x, scale, bias, float(eps))
