@@ -95,7 +95,7 @@ class UpBlock(nnx.Module):
         # nearest upsampling in time, then conv3: computed on the frames before repeating
         bias = self.conv.bias[...] if self.conv.bias is not None else None
         return upsample_conv(self.res(x), self.conv.kernel[...], bias, factor=self.stride,
-                             padding=1)
+                             padding=self.conv.padding[0][0])
 
 
 def _check_input(x: jax.Array, channels: int, name: str) -> None:

@@ -28,6 +28,10 @@ def _row(v, x):  # [D] -> [1, ..., 1, D] (explicit: rank promotion raises in the
     return v.reshape((1,) * (x.ndim - 1) + (-1,))
 
 
+def _affine(x_hat, scale, bias):
+    return x_hat * _row(scale, x_hat) + _row(bias, x_hat)
+
+
 def _normalise(x, eps):
     xc = x - jnp.mean(x, axis=-1, keepdims=True)
     r = jax.lax.rsqrt(jnp.mean(xc * xc, axis=-1, keepdims=True) + eps)
@@ -36,12 +40,12 @@ def _normalise(x, eps):
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(3,))
 def _layer_norm(x, scale, bias, eps):
-    return _normalise(x, eps)[0] * _row(scale, x) + _row(bias, x)
+    return _affine(_normalise(x, eps)[0], scale, bias)
 
 
 def _fwd(x, scale, bias, eps):
     x_hat, r = _normalise(x, eps)
-    return x_hat * _row(scale, x) + _row(bias, x), (x_hat, r, scale)
+    return _affine(x_hat, scale, bias), (x_hat, r, scale)
 
 
 def _bwd(eps, res, dy):
