@@ -8,7 +8,7 @@ elementwise producer of its input into that reduction's scalar loop. For Gumbel-
 the producer is the noise (a hash, two logs): `argmax(logits + gumbel)` over [32, 49, 512]
 took 15.4 ms on the 2-core project machine, although the noisy logits alone take 2.4 ms and
 the argmax of a materialised array 0.9 ms. As a max, a compare and a min of the iota the same
-draw takes 4.3 ms; over the tokenizer's [512, 512] code draws 4.9 -> ~1.5 ms per layer.
+draw takes 4.3 ms; a tokenizer code draw over [512, 512] 5.0 -> 1.3-1.5 ms.
 Ties give the first index; a row with a NaN gives its first NaN (max propagates NaN and
 `x != x` marks it), exactly as jnp.argmax.
 """
