@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
+from tcat2m_jax.ops.conv import conv1d as conv1d_op
 from tcat2m_jax.ops.upsample import upsample_conv
 
 
@@ -36,12 +37,42 @@ def _torch_uniform(fan_in: int):
     return init
 
 
+class Conv1d(nnx.Conv):
+    """`nnx.Conv` (same parameters and names) computed by `ops.conv.conv1d` on [B, T, C].
+
+    Only the backward pass differs (no kernel flip, blocked strided convs; see ops/conv.py).
+    Inputs or settings outside that op (other ranks, string padding, groups, masks, input
+    dilation) fall back to `nnx.Conv`.
+    """
+
+    def __call__(self, inputs: jax.Array, out_sharding=None) -> jax.Array:
+        stride, dilation = _single(self.strides), _single(self.kernel_dilation)
+        padding = self.padding
+        if (inputs.ndim != 3 or out_sharding is not None or stride is None or dilation is None
+                or _single(self.input_dilation) not in (None, 1) or self.mask is not None
+                or self.feature_group_count != 1 or isinstance(padding, str)
+                or len(padding) != 1 or self.kernel.ndim != 3):
+            return super().__call__(inputs, out_sharding=out_sharding)
+        bias = None if self.bias is None else self.bias[...]
+        return conv1d_op(inputs, self.kernel[...], bias, stride=stride,
+                         padding=tuple(padding[0]), dilation=dilation)
+
+
+def _single(value) -> int | None:
+    """An int from an int or a 1-sequence (None -> 1, as nnx.Conv); None when not 1-D."""
+    if value is None:
+        return 1
+    if isinstance(value, int):
+        return value
+    return int(value[0]) if len(value) == 1 else None
+
+
 def conv1d(in_ch: int, out_ch: int, kernel: int, *, stride: int = 1, padding: int = 0,
-           dilation: int = 1, rngs: nnx.Rngs) -> nnx.Conv:
+           dilation: int = 1, rngs: nnx.Rngs) -> Conv1d:
     """`torch.nn.Conv1d(in_ch, out_ch, kernel, stride, padding, dilation)` on [B, T, C]."""
     init = _torch_uniform(in_ch * kernel)
-    return nnx.Conv(in_ch, out_ch, kernel, strides=stride, padding=[(padding, padding)],
-                    kernel_dilation=dilation, kernel_init=init, bias_init=init, rngs=rngs)
+    return Conv1d(in_ch, out_ch, kernel, strides=stride, padding=[(padding, padding)],
+                  kernel_dilation=dilation, kernel_init=init, bias_init=init, rngs=rngs)
 
 
 class ResBlock(nnx.Module):

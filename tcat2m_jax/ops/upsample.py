@@ -13,7 +13,8 @@ frames, a third fewer multiply-adds, and no repeated array in the forward or the
 (a 32 x 32 x 512 block, value and gradients: 127 -> 83 ms on 2 cores). Zero padding of the
 upsampled array is zero padding of x (upsampled frame v < 0 iff floor(v / s) < 0), so the
 result equals the plain expression up to float rounding of the summed taps. Parameters keep
-their layout: gradients reach the K taps through the sums.
+their layout: gradients reach the K taps through the sums. The short convolutions are
+`ops.conv.conv1d`, so this is reverse-mode only (`jax.custom_vjp`).
 """
 
 from __future__ import annotations
@@ -22,10 +23,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from tcat2m_jax.ops.conv import conv1d
+
 __all__ = ["upsample_conv"]
-
-_DIMS = ("NWC", "WIO", "NWC")
-
 
 def _phase_kernel(kernel: jax.Array, phase: int, factor: int, padding: int
                   ) -> tuple[jax.Array, tuple[int, int]]:
@@ -53,7 +53,7 @@ def upsample_conv(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
     phases = []
     for r in range(factor):
         k, pad = _phase_kernel(kernel, r, factor, padding)
-        phases.append(jax.lax.conv_general_dilated(x, k, (1,), [pad], dimension_numbers=_DIMS))
+        phases.append(conv1d(x, k, padding=pad))
     b, t = x.shape[:2]
     y = jnp.stack(phases, axis=2).reshape(b, factor * t, kernel.shape[2])  # [B, T, s, O] -> frames
     return y if bias is None else y + bias[None, None]

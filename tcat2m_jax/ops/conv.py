@@ -1,0 +1,126 @@
+"""1D convolution whose gradients avoid XLA:CPU's slow kernel flip. Pure.
+
+    conv1d(x [B, T, I], kernel [K, I, O], bias [O] | None, *, stride=1, padding=(lo, hi),
+           dilation=1) -> [B, T', O]       T' = (T + lo + hi - (K - 1) dilation - 1) // stride + 1
+
+Same values and gradients as `lax.conv_general_dilated(x, kernel, (stride,), [padding],
+rhs_dilation=(dilation,))` (+ bias) on channels-last arrays, up to float rounding; only how the
+backward pass is computed differs. Reverse-mode only (`jax.custom_vjp`).
+
+Why (measured here, 2 cores, float32):
+- The input gradient of a convolution is a convolution with the kernel's taps reversed and its
+  in/out axes swapped. XLA emits that as one fused reverse + transpose of the kernel, which its
+  CPU emitter runs ~8x slower than the plain transpose: 2.1-2.3 ms against 0.26 ms for a
+  [3, 512, 512] kernel, once per conv per step. Here the taps are not reversed: the output
+  gradient is reversed in time instead (contiguous rows, fused into neighbouring ops), convolved
+  with the only-transposed kernel, and the result reversed back. Isolated input gradient of a
+  [32, 16, 512] k3 conv: 13.0 -> 11.5 ms.
+- A stride-s convolution with K = 2 s taps (the encoder's down-sampling, K 4, stride 2) is a
+  stride-1, 2-tap convolution over blocks of s frames (channels s I): pad, reshape, convolve.
+  Its input gradient is then a stride-1 convolution too, instead of XLA's convolution over the
+  zero-dilated output gradient ([32, 64, 512] input: 36 -> 29 ms). The kernel gradient keeps
+  XLA's strided form, which is faster than the blocked one (27 vs 34 ms).
+A/B of the whole tokenizer step (batch 32, paper config, git worktree of the previous commit
+against this one, run alternately): without KCB 1.493/1.488/1.488 -> 1.475/1.471/1.477 s, with
+KCB 5.788/5.632 -> 5.764/5.593 s.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+__all__ = ["conv1d"]
+
+_DIMS = ("NWC", "WIO", "NWC")
+
+
+def _xla_conv(x, kernel, stride, padding, dilation):
+    return jax.lax.conv_general_dilated(x, kernel, (stride,), [padding], rhs_dilation=(dilation,),
+                                        dimension_numbers=_DIMS)
+
+
+def _kernel_grad(x, g, kernel, stride, padding, dilation):
+    """XLA's kernel gradient of `_xla_conv` (activations transposed, no kernel flip)."""
+    return jax.vjp(lambda k: _xla_conv(x, k, stride, padding, dilation), kernel)[1](g)[0]
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _conv_unit_stride(x, kernel, padding, dilation):
+    return _xla_conv(x, kernel, 1, padding, dilation)
+
+
+def _unit_fwd(x, kernel, padding, dilation):
+    return _xla_conv(x, kernel, 1, padding, dilation), (x, kernel)
+
+
+def _unit_bwd(padding, dilation, res, g):
+    """dx[t] = sum_k g[t + lo - k d] W_k^T, computed in reversed time with unreversed taps.
+
+    With r(a)[u] = a[len - 1 - u] and span = (K - 1) d: r(dx) = conv(r(g), W^T) padded
+    (span - hi, span - lo), so the kernel is only transposed, never flipped.
+    """
+    x, kernel = res
+    span = (kernel.shape[0] - 1) * dilation
+    flipped_pad = (span - padding[1], span - padding[0])
+    dx = _xla_conv(g[:, ::-1], jnp.swapaxes(kernel, 1, 2), 1, flipped_pad, dilation)[:, ::-1]
+    return dx, _kernel_grad(x, g, kernel, 1, padding, dilation)
+
+
+_conv_unit_stride.defvjp(_unit_fwd, _unit_bwd)
+
+
+def _blocked(x, kernel, stride, padding):
+    """Stride-s, K = m s conv (padding p both sides): a stride-1, m-tap conv over s-frame blocks."""
+    b, t, c = x.shape
+    k, _, o = kernel.shape
+    total = t + 2 * padding
+    extra = -total % stride  # right zeros so that the blocks tile; no valid output reads them
+    xb = jnp.pad(x, ((0, 0), (padding, padding + extra), (0, 0)))
+    xb = xb.reshape(b, (total + extra) // stride, stride * c)  # block u = frames s u .. s u + s - 1
+    y = _conv_unit_stride(xb, kernel.reshape(k // stride, stride * c, o), (0, 0), 1)
+    return y[:, :(total - k) // stride + 1]
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _conv_blocked(x, kernel, stride, padding):
+    return _blocked(x, kernel, stride, padding)
+
+
+def _blocked_fwd(x, kernel, stride, padding):
+    return _blocked(x, kernel, stride, padding), (x, kernel)
+
+
+def _blocked_bwd(stride, padding, res, g):
+    x, kernel = res
+    dx = jax.vjp(lambda v: _blocked(v, kernel, stride, padding), x)[1](g)[0]
+    return dx, _kernel_grad(x, g, kernel, stride, (padding, padding), 1)
+
+
+_conv_blocked.defvjp(_blocked_fwd, _blocked_bwd)
+
+
+def conv1d(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
+           bias: Float[Array, " O"] | None = None, *, stride: int = 1,
+           padding: tuple[int, int] = (0, 0), dilation: int = 1) -> Float[Array, "B To O"]:
+    """`torch.nn.Conv1d` semantics on [B, T, C] (cross-correlation, zero padding)."""
+    if x.ndim != 3 or kernel.ndim != 3 or x.shape[-1] != kernel.shape[1]:
+        raise ValueError(f"conv1d: expected x [B, T, I] and kernel [K, I, O], got shapes "
+                         f"{tuple(x.shape)} and {tuple(kernel.shape)}")
+    lo, hi = (int(p) for p in padding)
+    if stride < 1 or dilation < 1 or lo < 0 or hi < 0:
+        raise ValueError(f"conv1d: expected stride >= 1, dilation >= 1 and padding >= 0, got "
+                         f"stride {stride}, dilation {dilation}, padding {padding}")
+    if x.shape[1] + lo + hi < (kernel.shape[0] - 1) * dilation + 1:
+        raise ValueError(f"conv1d: {x.shape[1]} frames (+ padding {padding}) are fewer than "
+                         f"the kernel's span {(kernel.shape[0] - 1) * dilation + 1}")
+    if stride == 1:
+        y = _conv_unit_stride(x, kernel, (lo, hi), dilation)
+    elif dilation == 1 and lo == hi and kernel.shape[0] % stride == 0:
+        y = _conv_blocked(x, kernel, stride, lo)
+    else:
+        y = _xla_conv(x, kernel, stride, (lo, hi), dilation)
+    return y if bias is None else y + bias[None, None]
