@@ -47,15 +47,14 @@ class Conv1d(nnx.Conv):
 
     def __call__(self, inputs: jax.Array, out_sharding=None) -> jax.Array:
         stride, dilation = _single(self.strides), _single(self.kernel_dilation)
-        padding = self.padding
+        padding = _explicit_pair(self.padding)
         if (inputs.ndim != 3 or out_sharding is not None or stride is None or dilation is None
-                or _single(self.input_dilation) not in (None, 1) or self.mask is not None
-                or self.feature_group_count != 1 or isinstance(padding, str)
-                or len(padding) != 1 or self.kernel.ndim != 3):
+                or padding is None or _single(self.input_dilation) != 1 or self.mask is not None
+                or self.feature_group_count != 1 or self.kernel.ndim != 3):
             return super().__call__(inputs, out_sharding=out_sharding)
         bias = None if self.bias is None else self.bias[...]
-        return conv1d_op(inputs, self.kernel[...], bias, stride=stride,
-                         padding=tuple(padding[0]), dilation=dilation)
+        return conv1d_op(inputs, self.kernel[...], bias, stride=stride, padding=padding,
+                         dilation=dilation)
 
 
 def _single(value) -> int | None:
@@ -65,6 +64,16 @@ def _single(value) -> int | None:
     if isinstance(value, int):
         return value
     return int(value[0]) if len(value) == 1 else None
+
+
+def _explicit_pair(padding) -> tuple[int, int] | None:
+    """(lo, hi) from nnx.Conv's `[(lo, hi)]` padding; None for any other form (str, int, ...)."""
+    if not isinstance(padding, (list, tuple)) or len(padding) != 1:
+        return None
+    pair = padding[0]
+    if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+        return None
+    return int(pair[0]), int(pair[1])
 
 
 def conv1d(in_ch: int, out_ch: int, kernel: int, *, stride: int = 1, padding: int = 0,

@@ -27,6 +27,7 @@ from tcat2m_jax.ops.conv import conv1d
 
 __all__ = ["upsample_conv"]
 
+
 def _phase_kernel(kernel: jax.Array, phase: int, factor: int, padding: int
                   ) -> tuple[jax.Array, tuple[int, int]]:
     """The kernel over input-frame offsets for output phase `phase`, and its (left, right) pad."""

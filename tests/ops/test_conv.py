@@ -12,20 +12,15 @@ from jax.test_util import check_grads
 from tcat2m_jax.nn.conv import Conv1d
 from tcat2m_jax.nn.conv import conv1d as conv1d_layer
 from tcat2m_jax.ops.conv import conv1d
-
-_DIMS = ("NWC", "WIO", "NWC")
+from tests.ops._conv_reference import conv_operands, reference_conv
 
 
 def _plain(x, kernel, bias, stride, padding, dilation):
-    y = jax.lax.conv_general_dilated(x, kernel, (stride,), [padding], rhs_dilation=(dilation,),
-                                     dimension_numbers=_DIMS)
-    return y if bias is None else y + bias[None, None]
+    return reference_conv(x, kernel, bias, stride=stride, padding=padding, dilation=dilation)
 
 
 def _inputs(key, t, k, dtype=jnp.float64):
-    kx, kw, kb = jax.random.split(key, 3)
-    return (jax.random.normal(kx, (3, t, 5), dtype), jax.random.normal(kw, (k, 5, 4), dtype),
-            jax.random.normal(kb, (4,), dtype))
+    return conv_operands(key, 3, t, k, dtype)
 
 
 # (frames, kernel, stride, padding, dilation): unit-stride 'same' / dilated / asymmetric /
@@ -140,3 +135,6 @@ def test_layer_falls_back_to_nnx_conv_outside_the_op():
     np.testing.assert_allclose(layer(x), nnx.Conv.__call__(layer, x), rtol=1e-6, atol=1e-6)
     unbatched = jax.random.normal(jax.random.key(10), (5, 4))
     assert layer(unbatched).shape == (5, 3)
+    int_padded = Conv1d(4, 3, 3, padding=1, rngs=nnx.Rngs(0))
+    np.testing.assert_allclose(int_padded(x), nnx.Conv.__call__(int_padded, x), rtol=1e-6,
+                               atol=1e-6)

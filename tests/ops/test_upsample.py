@@ -9,21 +9,15 @@ import pytest
 from jax.test_util import check_grads
 
 from tcat2m_jax.ops.upsample import upsample_conv
-
-_DIMS = ("NWC", "WIO", "NWC")
+from tests.ops._conv_reference import conv_operands, reference_conv
 
 
 def _plain(x, kernel, bias, factor, padding):
-    h = jnp.repeat(x, factor, axis=1)
-    y = jax.lax.conv_general_dilated(h, kernel, (1,), [(padding, padding)],
-                                     dimension_numbers=_DIMS)
-    return y if bias is None else y + bias[None, None]
+    return reference_conv(jnp.repeat(x, factor, axis=1), kernel, bias, padding=(padding, padding))
 
 
 def _inputs(key, t, k, dtype=jnp.float64):
-    kx, kw, kb = jax.random.split(key, 3)
-    return (jax.random.normal(kx, (2, t, 5), dtype), jax.random.normal(kw, (k, 5, 4), dtype),
-            jax.random.normal(kb, (4,), dtype))
+    return conv_operands(key, 2, t, k, dtype)
 
 
 @pytest.mark.parametrize(("factor", "kernel", "padding"),
