@@ -12,6 +12,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from tcat2m_jax.nn.linear import LinearT
+
 
 def load_state_dict(path: str | Path, *, key: str | None = None,
                     prefix: str = "") -> dict[str, np.ndarray]:
@@ -91,9 +93,13 @@ class StateDictReader:
         param.set_value(jnp.asarray(np.float32(scale) * self.get(name, shape)))
 
     def linear(self, linear, name: str) -> None:
-        """torch Linear weight (out, in) -> kernel (in, out)."""
-        din, dout = linear.kernel.get_value().shape
-        linear.kernel.set_value(jnp.asarray(self.get(f"{name}.weight", (dout, din)).T))
+        """torch Linear weight (out, in) -> kernel (in, out), or as is into a `LinearT`."""
+        if isinstance(linear, LinearT):
+            dout, din = linear.weight.get_value().shape
+            linear.weight.set_value(jnp.asarray(self.get(f"{name}.weight", (dout, din))))
+        else:
+            din, dout = linear.kernel.get_value().shape
+            linear.kernel.set_value(jnp.asarray(self.get(f"{name}.weight", (dout, din)).T))
         if linear.bias is not None:
             linear.bias.set_value(jnp.asarray(self.get(f"{name}.bias", (dout,))))
 

@@ -20,7 +20,8 @@ API (all inputs batch-first, `[B, T, D]`; T query/target frames, S key/memory fr
 Semantics follow `torch.nn.MultiheadAttention` / `nn.TransformerEncoderLayer` /
 `nn.TransformerDecoderLayer` (PyTorch 2.x documentation), so official weights import 1:1:
 - Parameters: `in_proj_weight [3D, D]` and `in_proj_bias [3D]` kept in torch layout
-  (rows: q, k, v), `out_proj` an `nnx.Linear` (its kernel is torch's `out_proj.weight.T`).
+  (rows: q, k, v), `out_proj` an `nnx.Linear` (its kernel is torch's `out_proj.weight.T`);
+  the feed-forward `linear2` a `LinearT`, whose `weight [D, ff]` is torch's (`nn/linear.py`).
   Layers name their parts as torch does: `self_attn`, `multihead_attn`, `linear1`, `linear2`,
   `norm1`, `norm2`, `norm3` (`tcat2m_jax.io.import_transformers` maps the keys).
 - Masks: `key_padding_mask [B, S]` bool, **True = padded** (ignored as a key).
@@ -45,7 +46,7 @@ from flax import nnx
 
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
-from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.nn.linear import Linear, LinearT
 from tcat2m_jax.ops.gelu import gelu
 from tcat2m_jax.ops.linear import linear, linear_t
 
@@ -263,7 +264,7 @@ class _FeedForwardMixin:
     def _init_ff(self, d_model: int, ff_dim: int, dropout: float, activation: str,
                  rngs: nnx.Rngs) -> None:
         self.linear1 = Linear(d_model, ff_dim, rngs=rngs)
-        self.linear2 = Linear(ff_dim, d_model, rngs=rngs)
+        self.linear2 = LinearT(ff_dim, d_model, rngs=rngs)  # torch layout: see nn/linear.py
         self.dropout = Dropout(dropout, rngs=rngs)
         self.activation = activation
 

@@ -1,19 +1,30 @@
-"""`Linear`: `nnx.Linear` whose backward pass uses `ops.linear` (fast weight gradients on CPU).
+"""Dense layers whose backward pass uses `ops.linear` (fast weight gradients on CPU).
 
     Linear(in_features, out_features, *, use_bias=True, kernel_init=..., bias_init=..., rngs)
-        (x [..., in]) -> [..., out]
+        (x [..., in]) -> [..., out]             kernel [in, out] (nnx layout)
+    LinearT(in_features, out_features, *, use_bias=True, kernel_init=..., bias_init=..., rngs)
+        (x [..., in]) -> [..., out]             weight [out, in] (torch layout)
 
-Same parameters (`kernel [in, out]`, `bias [out]`), names and values as `nnx.Linear`, so
-checkpoints and importers are unchanged. Layers built with a `dtype`, `precision`,
-`preferred_element_type` or custom `dot_general` fall back to `nnx.Linear.__call__`.
+`Linear` has the parameters (`kernel [in, out]`, `bias [out]`), names and values of
+`nnx.Linear`. Layers built with a `dtype`, `precision`, `preferred_element_type` or custom
+`dot_general` fall back to `nnx.Linear.__call__`.
+
+`LinearT` is the same map with the weight stored transposed, for layers that narrow
+(in > out, e.g. a feed-forward block's second linear). Its weight gradient is then computed
+in the orientation XLA:CPU's dot is fast at (`ops.linear.row_contract`) *and* has the
+parameter's own layout, so the optimizer's elementwise updates read it contiguously. A narrowing
+`Linear` gets that gradient transposed, and XLA fuses the transpose into every AdamW moment
+update: 10.1 ms against 1.1 ms for one [2048, 512] kernel, measured alone on 2 cores. The
+initial values equal those of `Linear(in, out)` built from the same key (transposed).
 """
 
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 from flax import nnx
 
-from tcat2m_jax.ops.linear import linear
+from tcat2m_jax.ops.linear import linear, linear_t
 
 
 class Linear(nnx.Linear):
@@ -30,3 +41,25 @@ class Linear(nnx.Linear):
             raise ValueError(f"Linear: expected inputs [..., {kernel.shape[0]}], got shape "
                              f"{tuple(inputs.shape)}")
         return linear(inputs, kernel, self.bias[...] if self.bias is not None else None)
+
+
+_KERNEL_INIT = nnx.initializers.lecun_normal()  # nnx.Linear's defaults
+_BIAS_INIT = nnx.initializers.zeros_init()
+
+
+class LinearT(nnx.Module):
+    def __init__(self, in_features: int, out_features: int, *, use_bias: bool = True,
+                 kernel_init=_KERNEL_INIT, bias_init=_BIAS_INIT, rngs: nnx.Rngs):
+        self.in_features = in_features
+        self.out_features = out_features
+        kernel = kernel_init(rngs.params(), (in_features, out_features), jnp.float32)
+        self.weight = nnx.Param(kernel.T)  # [out, in]
+        self.bias = nnx.Param(bias_init(rngs.params(), (out_features,), jnp.float32)) \
+            if use_bias else None
+
+    def __call__(self, inputs: jax.Array) -> jax.Array:
+        if inputs.ndim < 1 or inputs.shape[-1] != self.in_features:
+            raise ValueError(f"LinearT: expected inputs [..., {self.in_features}], got shape "
+                             f"{tuple(inputs.shape)}")
+        return linear_t(inputs, self.weight[...], self.bias[...] if self.bias is not None
+                        else None)

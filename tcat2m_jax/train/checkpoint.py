@@ -52,11 +52,18 @@ class Checkpointer:
     def restore(self, step: int, like: Any) -> tuple[Any, dict[str, Any]]:
         """Checkpoint `step` restored into the structure, dtypes and shardings of `like`."""
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-        out = self._manager.restore(
-            int(step),
-            args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                    meta=ocp.args.JsonRestore()),
-        )
+        try:
+            out = self._manager.restore(
+                int(step),
+                args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                        meta=ocp.args.JsonRestore()),
+            )
+        except ValueError as err:  # orbax: tree structure or shape mismatch
+            raise ValueError(
+                f"checkpoint {self.directory / str(step)}: its arrays do not match the state "
+                f"this model and config build (a checkpoint of another config, or written by "
+                f"a tcat2m-jax version with another parameter layout; feed-forward `linear2` "
+                f"weights are stored [out, in] since 0.1.0). Orbax: {err}") from err
         return out["state"], dict(out["meta"] or {})
 
     def restore_latest(self, like: Any) -> tuple[int | None, Any, dict[str, Any]]:

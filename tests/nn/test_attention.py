@@ -67,7 +67,7 @@ def ref_ff(layer, x, activation):
     else:
         from scipy.special import erf
         h = 0.5 * h * (1 + erf(h / math.sqrt(2)))
-    return h @ _np(layer.linear2.kernel[...]) + _np(layer.linear2.bias[...])
+    return h @ _np(layer.linear2.weight[...]).T + _np(layer.linear2.bias[...])  # torch layout
 
 
 def _inputs(seed=0):

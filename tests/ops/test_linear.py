@@ -1,6 +1,8 @@
-"""ops.linear: dense maps with re-oriented weight gradients, and nn.linear.Linear."""
+"""ops.linear: dense maps with re-oriented weight gradients, and nn.linear.Linear / LinearT."""
 
 from __future__ import annotations
+
+import re
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +11,7 @@ import pytest
 from flax import nnx
 from jax.test_util import check_grads
 
-from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.nn.linear import Linear, LinearT
 from tcat2m_jax.ops.linear import linear, linear_t, row_contract
 
 # (in, out): wider output, wider input, square. The weight gradient takes the barrier path
@@ -109,3 +111,47 @@ def test_module_falls_back_for_non_default_settings_and_checks_inputs():
     assert half(jnp.ones((3, 4))).dtype == jnp.float16
     with pytest.raises(ValueError, match=r"expected inputs \[\.\.\., 4\]"):
         Linear(4, 2, rngs=nnx.Rngs(0))(jnp.ones((3, 5)))
+
+
+@pytest.mark.parametrize("use_bias", [True, False])
+def test_linear_t_module_is_linear_with_the_weight_transposed(use_bias):
+    ref = Linear(6, 3, use_bias=use_bias, rngs=nnx.Rngs(0))
+    ours = LinearT(6, 3, use_bias=use_bias, rngs=nnx.Rngs(0))
+    assert ours.weight[...].shape == (3, 6)  # torch layout [out, in]
+    np.testing.assert_array_equal(ours.weight[...], ref.kernel[...].T)  # same initial values
+    assert (ours.bias is None) == (not use_bias)
+    x = jax.random.normal(jax.random.key(5), (2, 4, 6))
+    np.testing.assert_allclose(ours(x), ref(x), rtol=1e-6, atol=1e-6)
+
+    def loss(model, x):
+        return jnp.sum(jnp.sin(model(x)))
+
+    g_ours, g_ref = nnx.grad(loss)(ours, x), nnx.grad(loss)(ref, x)
+    np.testing.assert_allclose(g_ours.weight[...], g_ref.kernel[...].T, rtol=1e-5, atol=1e-5)
+    if use_bias:
+        np.testing.assert_allclose(g_ours.bias[...], g_ref.bias[...], rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match=r"LinearT: expected inputs \[\.\.\., 6\]"):
+        ours(jnp.ones((3, 5)))
+
+
+def test_narrowing_linear_t_weight_gradient_needs_no_transpose():
+    """The reason LinearT exists: a narrowing layer's weight gradient in the parameter's layout.
+
+    A narrowing `Linear` (kernel [6, 2]) gets its gradient as the transpose of the fast dot's
+    output; `LinearT` (weight [2, 6]) gets the dot's output itself.
+    """
+    x = jnp.ones((8, 6))
+
+    def grad_hlo(module):
+        graphdef, params = nnx.split(module)
+
+        def loss(p):
+            return jnp.sum(nnx.merge(graphdef, p)(x) ** 2)
+
+        return jax.jit(jax.grad(loss)).lower(params).compile().as_text()
+
+    def has_transpose(hlo):  # an HLO transpose instruction, not the jvp "transpose" metadata
+        return re.search(r" transpose\(%", hlo) is not None
+
+    assert has_transpose(grad_hlo(Linear(6, 2, use_bias=False, rngs=nnx.Rngs(0))))
+    assert not has_transpose(grad_hlo(LinearT(6, 2, use_bias=False, rngs=nnx.Rngs(0))))

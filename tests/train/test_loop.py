@@ -119,3 +119,15 @@ def test_progress_line_and_log_truncation(tmp_path):
         f.write('{"step": 4, "lo')  # a line cut short by a kill
     MetricsLogger(tmp_path, resume_step=2, tensorboard=False).close()
     assert [r["step"] for r in read_jsonl(tmp_path / "metrics.jsonl")] == [1, 2]
+
+
+@pytest.mark.parametrize("like", [
+    {"a": {"weight": np.ones((2, 3), np.float32)}},  # renamed leaf
+    {"a": {"kernel": np.ones((2, 3), np.float32)}},  # transposed leaf
+], ids=["renamed", "transposed"])
+def test_restore_of_another_layout_names_the_checkpoint(tmp_path, like):
+    with Checkpointer(tmp_path, async_save=False) as ckpt:
+        ckpt.save(1, {"a": {"kernel": np.ones((3, 2), np.float32)}})
+    with Checkpointer(tmp_path, async_save=False) as ckpt, \
+            pytest.raises(ValueError, match=r"checkpoint .*1: its arrays do not match"):
+        ckpt.restore(1, jax.tree.map(jax.numpy.asarray, like))
