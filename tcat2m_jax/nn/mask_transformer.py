@@ -173,11 +173,20 @@ class MaskTransformer(nnx.Module):
         -> logits [B, N, K]. Padded positions get logits too; they are not attended to."""
         if ids.ndim != 2:
             raise ValueError(f"ids: expected [B, N] token ids, got shape {ids.shape}")
-        x = self.input_process(self.token_emb(ids))
+        x = jnp.take(self.embedded_table(), ids, axis=0)
         h = self.encoder(x, cond, padding_mask, force_mask=force_mask, cond_mask=cond_mask)
         return self.output_process(h)
 
     __call__ = logits
+
+    def embedded_table(self) -> jax.Array:
+        """[K+2, latent]: every token id's embedding through `input_process`.
+
+        input_process(token_emb(ids)) = embedded_table()[ids]: the Linear is applied to the
+        K+2 table rows instead of the B N gathered ones (49 x 64 = 3136 in a training batch:
+        ~6x fewer multiply-adds, forward and backward).
+        """
+        return self.input_process(self.token_emb.embedding[...])
 
     def guided_logits(self, ids: jax.Array, cond: jax.Array, padding_mask: jax.Array, *,
                       cond_scale: float, cond_mask: jax.Array | None = None) -> jax.Array:

@@ -111,6 +111,27 @@ def tiny(official):
     return official[1]
 
 
+def test_embedded_table_is_the_input_process_of_the_gathered_embeddings(tiny):
+    """The folded input path (Linear on the K+2 table rows, then a gather) against the
+    official order (gather, then Linear on every position), in values and in the gradients of
+    both the embedding table and the Linear."""
+    ids = jnp.array([[1, 2, 3, 17, 16], [4, 5, 5, 0, 8]])
+    w = jax.random.normal(jax.random.key(3), (2, 5, tiny.config.latent_dim))
+
+    def folded(m):
+        return jnp.sum(w * jnp.take(m.embedded_table(), ids, axis=0))
+
+    def plain(m):
+        return jnp.sum(w * m.input_process(m.token_emb(ids)))
+
+    (va, ga), (vb, gb) = nnx.jit(lambda m: (nnx.value_and_grad(folded)(m),
+                                           nnx.value_and_grad(plain)(m)))(tiny)
+    np.testing.assert_allclose(va, vb, rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(ga), jax.tree.leaves(gb), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * np.abs(b).max())
+    assert np.abs(ga.token_emb.embedding[...]).max() > 0  # the gradient reaches the table
+
+
 def test_padding_content_does_not_leak_and_shapes(tiny):
     m = tiny
     ids = jnp.array([[1, 2, 3, 17, 17], [4, 5, 6, 7, 8]])
