@@ -12,7 +12,10 @@ output has more rows than columns (measured here on 2 cores, float32, N = 2048-3
 `row_contract` therefore computes the wider orientation and transposes the (small) result,
 behind an optimisation barrier so that XLA cannot fold the transpose back into the dot. The
 tokenizer's KCB training step went from 6.59 to 6.10 s and the masked transformer's from
-3.15 to 2.94 s with this alone.
+3.15 to 2.94 s with this alone. The transposed result still costs in the optimizer, whose
+elementwise updates XLA fuses the transpose into (strided reads); layers that narrow therefore
+store their weight in the gradient's orientation (`nn.linear.LinearT`), and then no transpose
+is left.
 
 The gradients are custom reverse-mode rules (`jax.custom_vjp`): `jax.grad`/`vjp`/`vmap` work,
 forward-mode (`jvp`, `jacfwd`) does not.
