@@ -22,7 +22,8 @@ rtrans_text_*.npz, length_estimator.npz):
         output_proj_weight is stored doubled: the official output is 2 (W h) + b, see
         nn/residual_transformer.py)
     LengthEstimator output.{0,4,8} / output.{1,5,9} / output.11 -> linears[i] / norms[i] / head
-Linear weights are transposed into kernels; attention `in_proj_weight` stays in torch layout;
+Linear weights are transposed into kernels (a feed-forward `linear2.weight` is kept as is, by
+`LinearT`); attention `in_proj_weight [3D, D]` becomes `in_proj_kernel [D, 3D]`;
 LayerNorm weight -> scale. Ignored: `position_enc.pe` (recomputed) and `clip_model.*` (the text
 encoder is separate). With `strict`, any other unused key is an error naming the keys.
 MoMask `.tar` checkpoints wrap the state_dicts under "t2m_transformer" / "res_transformer" /

@@ -14,8 +14,9 @@ Key layout (golden README "RVQVAE"; `param/*` keys of rvqvae_frb.npz):
                                          -> kcb.input_projection / cond_projection / final_layer
     refine_seqTransDecoder.layers.{l}.{self_attn,multihead_attn,linear1,linear2,norm1..3}
                                          -> kcb.layers[l].<same names>
-Conv weights (out, in, k) become kernels (k, in, out); Linear weights are transposed; attention
-`in_proj_weight [3D, D]` is kept in torch layout (`nn/attention.py`); LayerNorm weight -> scale.
+Conv weights (out, in, k) become kernels (k, in, out); Linear weights are transposed, except a
+feed-forward `linear2.weight` (kept in torch layout by `LinearT`); attention `in_proj_weight
+[3D, D]` becomes `in_proj_kernel [D, 3D]` (`nn/attention.py`); LayerNorm weight -> scale.
 
 Official checkpoints store only the codebook buffer (no EMA sums/counts): `import_rvqvae`
 returns `ops.quantize.ema_from_codebooks(codebooks)` for training resumption and the plain array

@@ -117,7 +117,8 @@ class StateDictReader:
 
     def attention(self, mha, name: str) -> None:
         """`nn.MultiheadAttention` (packed in_proj) -> `tcat2m_jax.nn.attention`."""
-        self.param(mha.in_proj_weight, f"{name}.in_proj_weight")
+        d, d3 = mha.in_proj_kernel.get_value().shape  # [D, 3D]: torch's [3D, D] transposed
+        mha.in_proj_kernel.set_value(jnp.asarray(self.get(f"{name}.in_proj_weight", (d3, d)).T))
         if mha.in_proj_bias is not None:
             self.param(mha.in_proj_bias, f"{name}.in_proj_bias")
         self.linear(mha.out_proj, f"{name}.out_proj")

@@ -19,9 +19,12 @@ API (all inputs batch-first, `[B, T, D]`; T query/target frames, S key/memory fr
 
 Semantics follow `torch.nn.MultiheadAttention` / `nn.TransformerEncoderLayer` /
 `nn.TransformerDecoderLayer` (PyTorch 2.x documentation), so official weights import 1:1:
-- Parameters: `in_proj_weight [3D, D]` and `in_proj_bias [3D]` kept in torch layout
-  (rows: q, k, v), `out_proj` an `nnx.Linear` (its kernel is torch's `out_proj.weight.T`);
-  the feed-forward `linear2` a `LinearT`, whose `weight [D, ff]` is torch's (`nn/linear.py`).
+- Parameters: `in_proj_kernel [D, 3D]` (torch's `in_proj_weight` transposed: columns q, k, v)
+  and `in_proj_bias [3D]`, `out_proj` an `nnx.Linear` (its kernel is torch's
+  `out_proj.weight.T`); the feed-forward `linear2` a `LinearT`, whose `weight [D, ff]` is
+  torch's. Every weight is stored with no more rows than columns, the orientation in which
+  `ops/linear.py`'s fast weight gradient comes out, so the optimizer never reads a transposed
+  gradient (see `nn/linear.py`).
   Layers name their parts as torch does: `self_attn`, `multihead_attn`, `linear1`, `linear2`,
   `norm1`, `norm2`, `norm3` (`tcat2m_jax.io.import_transformers` maps the keys).
 - Masks: `key_padding_mask [B, S]` bool, **True = padded** (ignored as a key).
@@ -48,7 +51,7 @@ from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear, LinearT
 from tcat2m_jax.ops.gelu import gelu
-from tcat2m_jax.ops.linear import linear, linear_t
+from tcat2m_jax.ops.linear import linear
 
 Activation = Literal["relu", "gelu"]
 _ACTIVATIONS = ("relu", "gelu")
@@ -129,10 +132,11 @@ class MultiHeadAttention(nnx.Module):
         self.embed_dim = embed_dim
         self.num_heads = num_heads
         self.use_bias = use_bias
-        # torch init: xavier_uniform on the packed [3D, D] matrix, zero biases.
+        # torch init: xavier_uniform on the packed [3D, D] matrix (stored transposed), zero
+        # biases.
         bound = math.sqrt(6.0 / (embed_dim + 3 * embed_dim))
-        self.in_proj_weight = nnx.Param(jax.random.uniform(
-            rngs.params(), (3 * embed_dim, embed_dim), jnp.float32, -bound, bound))
+        self.in_proj_kernel = nnx.Param(jax.random.uniform(
+            rngs.params(), (3 * embed_dim, embed_dim), jnp.float32, -bound, bound).T)
         self.in_proj_bias = nnx.Param(jnp.zeros((3 * embed_dim,), jnp.float32)) if use_bias \
             else None
         self.out_proj = Linear(embed_dim, embed_dim, use_bias=use_bias,
@@ -140,26 +144,26 @@ class MultiHeadAttention(nnx.Module):
         self.dropout = Dropout(dropout, rngs=rngs)
 
     def _weights(self, index: int, pre: nnx.Linear | None = None):
-        """(w [D, D_in] torch layout, bias [D] | None) of the q (0), k (1) or v (2) projection.
+        """(kernel [D_in, D], bias [D] | None) of the q (0), k (1) or v (2) projection.
 
         With `pre` (a Linear C -> D applied to the input first), the two maps are folded into
-        one C -> D map: (x W_pre + b_pre) W^T + b = x (W_pre W^T) + (b_pre W^T + b). Same
-        values to float rounding, but C x D instead of D x D multiply-adds per row (the KCB's
-        48-dim contact memory: ~10x fewer for its keys and values).
+        one C -> D map: (x W_pre + b_pre) W + b = x (W_pre W) + (b_pre W + b). Same values to
+        float rounding, but C x D instead of D x D multiply-adds per row (the KCB's 48-dim
+        contact memory: ~10x fewer for its keys and values).
         """
         d = self.embed_dim
-        w = self.in_proj_weight[...][index * d:(index + 1) * d]  # [D_out, D_in] (torch)
+        w = self.in_proj_kernel[...][:, index * d:(index + 1) * d]  # [D_in, D_out]
         bias = None if self.in_proj_bias is None else \
             self.in_proj_bias[...][index * d:(index + 1) * d]
         if pre is not None:
-            pre_bias = pre.bias[...] @ w.T if pre.bias is not None else 0.0
-            w = w @ pre.kernel[...].T  # [D, C]
+            pre_bias = pre.bias[...] @ w if pre.bias is not None else 0.0
+            w = pre.kernel[...] @ w  # [C, D]
             bias = pre_bias if bias is None else bias + pre_bias
         return w, bias
 
     def _project(self, x: jax.Array, index: int, pre: nnx.Linear | None = None) -> jax.Array:
         """x [B, N, D] (or [B, N, C] through `pre`) -> the q/k/v heads [B, H, N, Dh]."""
-        y = linear_t(x, *self._weights(index, pre))
+        y = linear(x, *self._weights(index, pre))
         b, n, _ = x.shape
         return y.reshape(b, n, self.num_heads, self.embed_dim // self.num_heads
                          ).transpose(0, 2, 1, 3)
@@ -186,9 +190,9 @@ class MultiHeadAttention(nnx.Module):
         wk, _ = self._weights(1, pre)  # key bias: constant in s, cancels
         wv, bv = self._weights(2, pre)
         scale = 1.0 / math.sqrt(dh)
-        wk_h = wk.reshape(h, dh, c)
-        q_map = jnp.einsum("hed,hec->dhc", wq.reshape(h, dh, d), wk_h).reshape(d, h * c)
-        q_bias = None if bq is None else jnp.einsum("he,hec->hc", bq.reshape(h, dh),
+        wk_h = wk.reshape(c, h, dh)  # kernel columns grouped by head
+        q_map = jnp.einsum("dhe,che->dhc", wq.reshape(d, h, dh), wk_h).reshape(d, h * c)
+        q_bias = None if bq is None else jnp.einsum("he,che->hc", bq.reshape(h, dh),
                                                     wk_h).reshape(h * c) * scale
         qt = linear(query, q_map * scale, q_bias).reshape(b, t, h, c)
         scores = jnp.einsum("bthc,bsc->bths", qt, memory)
@@ -197,7 +201,7 @@ class MultiHeadAttention(nnx.Module):
         dropped = self.dropout(weights)
         u = jnp.einsum("bths,bsc->bthc", dropped, memory).reshape(b, t, h * c)
         wo = self.out_proj.kernel[...].reshape(h, dh, d)  # [in, out] rows grouped by head
-        out = linear(u, jnp.einsum("hec,hef->hcf", wv.reshape(h, dh, c), wo).reshape(h * c, d),
+        out = linear(u, jnp.einsum("che,hef->hcf", wv.reshape(c, h, dh), wo).reshape(h * c, d),
                      None if self.out_proj.bias is None else self.out_proj.bias[...])
         if bv is not None:
             out = out + linear(dropped.sum(axis=-1), jnp.einsum("he,hef->hf",
@@ -207,7 +211,7 @@ class MultiHeadAttention(nnx.Module):
     def _project_qkv(self, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Self-attention: x [B, N, D] -> q, k, v heads [B, H, N, Dh] from one [D, 3D] matmul."""
         bias = None if self.in_proj_bias is None else self.in_proj_bias[...]
-        y = linear_t(x, self.in_proj_weight[...], bias)  # [B, N, 3D]
+        y = linear(x, self.in_proj_kernel[...], bias)  # [B, N, 3D]
         b, n, _ = x.shape
         h, d = self.num_heads, self.embed_dim
         y = y.reshape(b, n, 3, h, d // h).transpose(2, 0, 3, 1, 4)

@@ -32,7 +32,7 @@ def _np(x):
 
 def ref_mha(m: MultiHeadAttention, q, k, v, allowed=None, bias=None):
     """numpy float64 reference; allowed [B, T, S] bool (True = may attend)."""
-    w, bi = _np(m.in_proj_weight[...]), _np(m.in_proj_bias[...])
+    w, bi = _np(m.in_proj_kernel[...]).T, _np(m.in_proj_bias[...])  # torch's [3D, D]
     d = w.shape[1]
     h = m.num_heads
     qp, kp, vp = (x @ w[i * d:(i + 1) * d].T + bi[i * d:(i + 1) * d]
