@@ -61,10 +61,9 @@ class Checkpointer:
         except ValueError as err:  # orbax: tree structure or shape mismatch
             raise ValueError(
                 f"checkpoint {self.directory / str(step)}: its arrays do not match the state "
-                f"this model and config build (a checkpoint of another config, or written by "
-                f"a tcat2m-jax version with another parameter layout; feed-forward `linear2` "
-                f"weights are stored [out, in] and attention `in_proj_kernel` [D, 3D] since "
-                f"0.1.0). Orbax: {err}") from err
+                f"this model and config build: a checkpoint of another config, or one written "
+                f"before the parameter layout changed (feed-forward `linear2.weight` [out, in], "
+                f"attention `in_proj_kernel` [D, 3D], December 2026). Orbax: {err}") from err
         return out["state"], dict(out["meta"] or {})
 
     def restore_latest(self, like: Any) -> tuple[int | None, Any, dict[str, Any]]:
