@@ -23,6 +23,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from flax import nnx
+from flax.nnx.nn.linear import default_bias_init, default_kernel_init
 
 from tcat2m_jax.ops.linear import linear, linear_t
 
@@ -43,13 +44,16 @@ class Linear(nnx.Linear):
         return linear(inputs, kernel, self.bias[...] if self.bias is not None else None)
 
 
-_KERNEL_INIT = nnx.initializers.lecun_normal()  # nnx.Linear's defaults
-_BIAS_INIT = nnx.initializers.zeros_init()
-
-
 class LinearT(nnx.Module):
+    """x [..., in] -> x @ weight.T + bias [..., out]; weight [out, in], bias [out] | None.
+
+    The initialisers are `nnx.Linear`'s and are drawn for the kernel [in, out], which is then
+    stored transposed (so the values equal those of `Linear` built from the same key).
+    """
+
     def __init__(self, in_features: int, out_features: int, *, use_bias: bool = True,
-                 kernel_init=_KERNEL_INIT, bias_init=_BIAS_INIT, rngs: nnx.Rngs):
+                 kernel_init=default_kernel_init, bias_init=default_bias_init,
+                 rngs: nnx.Rngs):
         self.in_features = in_features
         self.out_features = out_features
         kernel = kernel_init(rngs.params(), (in_features, out_features), jnp.float32)
