@@ -22,6 +22,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+import tcat2m_jax  # before any computation: its malloc tuning (tcat2m_jax.malloc) must come first
+
 
 def parse_args(description: str, extra: Callable[[argparse.ArgumentParser], None] | None = None
                ) -> argparse.Namespace:
@@ -43,6 +45,12 @@ def block(tree: Any) -> Any:
         lambda x: x.block_until_ready() if hasattr(x, "block_until_ready") else x, tree)
 
 
+# Untimed calls after the first, before timing: with tcat2m_jax's malloc tuning the heap grows
+# for a call or two before every block is reused (tcat2m_jax/malloc.py), and the benchmarks
+# report the steady state.
+SETTLE_CALLS = 1
+
+
 def time_compiled(fn: Callable, *args: Any, repeats: int = 5) -> dict[str, float]:
     """Compile `jax.jit(fn)` for `args`, then time steady-state calls.
 
@@ -57,6 +65,8 @@ def time_compiled(fn: Callable, *args: Any, repeats: int = 5) -> dict[str, float
     t0 = time.perf_counter()
     block(compiled(*args))
     first_call_s = time.perf_counter() - t0
+    for _ in range(SETTLE_CALLS):
+        block(compiled(*args))
     times = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
@@ -114,6 +124,7 @@ def machine_info(smoke: bool) -> dict[str, Any]:
         "jax": jax.__version__,
         "devices": [str(d) for d in jax.devices()],
         "cpu_count": os.cpu_count(),
+        "malloc": tcat2m_jax.MALLOC._asdict(),
         "matmul_f32": matmul_gflops(n=256 if smoke else 2048, repeats=2 if smoke else 5),
     }
 

@@ -54,6 +54,8 @@ def time_generate(pipe, frames, *, repeats, bucket=True):
     t0 = time.perf_counter()
     pipe.generate_from_features(cond, frames, key=jax.random.key(0), bucket=bucket)
     first = time.perf_counter() - t0
+    for r in range(_common.SETTLE_CALLS):
+        pipe.generate_from_features(cond, frames, key=jax.random.key(100 + r), bucket=bucket)
     times = []
     for r in range(repeats):
         t0 = time.perf_counter()
@@ -81,6 +83,9 @@ def time_train_step(config, stage, batch_size, *, repeats):
     state, m = step(state, batch)
     jax.block_until_ready(m)
     first = time.perf_counter() - t0
+    for _ in range(_common.SETTLE_CALLS):
+        state, m = step(state, batch)
+        jax.block_until_ready(m)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()

@@ -80,6 +80,9 @@ def run_case(config: Config, repeats: int) -> dict:
     state, metrics = compiled(state, batch)
     _common.block(metrics)
     first_s = time.perf_counter() - t0
+    for _ in range(_common.SETTLE_CALLS):
+        state, metrics = compiled(state, batch)
+        _common.block((state.step, metrics))
     times = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()

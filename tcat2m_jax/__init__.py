@@ -7,9 +7,15 @@
 
 from __future__ import annotations
 
+from tcat2m_jax.malloc import tune_malloc
+
 __version__ = "0.1.0"
 
-__all__ = ["Motions", "Pipeline", "__version__", "enable_compilation_cache", "load"]
+__all__ = ["MALLOC", "Motions", "Pipeline", "__version__", "enable_compilation_cache", "load"]
+
+# Before any JAX computation: keep XLA:CPU's per-step buffers mapped (glibc; see
+# `tcat2m_jax.malloc`, `TCAT2M_JAX_MALLOC=system` opts out).
+MALLOC = tune_malloc()
 
 
 def load(run_dir, **kwargs):

@@ -1,0 +1,82 @@
+"""glibc malloc settings that keep XLA:CPU's per-run buffers mapped from one step to the next.
+
+XLA:CPU allocates the temporaries of every executable run with `malloc` and frees them when
+the run ends. glibc serves blocks above its mmap threshold (32 MiB at most) with a fresh
+`mmap` and gives them back with `munmap`, so each training step faults its whole working set
+in again, page by page, and the kernel zeroes every page. Measured on this project's 2-core
+machine (glibc 2.36), minor page faults per step at the paper's sizes: masked transformer
+~189,000 (~740 MiB), residual transformer ~215,000, tokenizer with KCB ~235,000, without KCB
+~51,000. With one malloc arena, mmap off and heap trimming off, freed blocks stay in the heap
+and the next run reuses them (0-20,000 faults per step), and the steps take less time (medians
+of interleaved runs, default -> tuned): masked 2.69 -> 2.52-2.54 s, residual 2.92-2.94 ->
+2.77 s, tokenizer with KCB 5.50 -> 5.34-5.42 s, without KCB 1.46-1.49 -> 1.45 s.
+
+    tune_malloc() -> MallocTuning      (done once by `import tcat2m_jax`)
+    MALLOC: MallocTuning               what the import did
+
+Set `TCAT2M_JAX_MALLOC=system` before starting Python to keep glibc's defaults. The cost of
+the tuned settings: the process keeps the heap it once grew to (up to 2 GiB of freed memory at
+its top is not returned to the system), and all threads share one arena (no contention
+measured here; XLA:CPU allocates a few large blocks per run). The arena setting only reaches
+threads that had not yet allocated, so it must run before JAX starts its backend: importing
+`tcat2m_jax` before the first JAX computation does that. Other platforms and C libraries are
+left alone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+from typing import NamedTuple
+
+__all__ = ["ENV", "MallocTuning", "tune_malloc"]
+
+ENV = "TCAT2M_JAX_MALLOC"
+_CHOICES = ("tuned", "system")
+
+# mallopt parameters (glibc <malloc.h>)
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+_M_ARENA_MAX = -8
+_SETTINGS = ((_M_ARENA_MAX, 1), (_M_MMAP_MAX, 0), (_M_TRIM_THRESHOLD, -1))  # -1: SIZE_MAX, never
+
+
+class MallocTuning(NamedTuple):
+    applied: bool
+    reason: str  # what was done, or why nothing was
+
+
+def _backend_started() -> bool:
+    if "jax" not in sys.modules:  # not imported yet: nothing can have started
+        return False
+    try:
+        from jax._src import xla_bridge
+    except ImportError:
+        return False
+    started = getattr(xla_bridge, "backends_are_initialized", None)
+    return bool(started()) if started is not None else False
+
+
+def tune_malloc() -> MallocTuning:
+    """Apply the settings above through glibc's `mallopt` unless `$TCAT2M_JAX_MALLOC` is
+    `system`, the platform is not Linux or the C library is not glibc."""
+    choice = os.environ.get(ENV, "tuned").strip().lower()
+    if choice not in _CHOICES:
+        raise ValueError(f"${ENV}: expected one of {_CHOICES}, got {os.environ[ENV]!r}")
+    if choice == "system":
+        return MallocTuning(False, f"${ENV}=system: glibc defaults kept")
+    if not sys.platform.startswith("linux"):
+        return MallocTuning(False, f"not Linux ({sys.platform})")
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt, version = libc.mallopt, libc.gnu_get_libc_version
+    except (OSError, AttributeError):
+        return MallocTuning(False, "the C library is not glibc")
+    version.restype = ctypes.c_char_p
+    failed = [param for param, value in _SETTINGS if mallopt(param, value) != 1]
+    if failed:
+        return MallocTuning(False, f"glibc {version().decode()} refused mallopt {failed}")
+    late = " (after JAX's backend had started: its threads keep their arenas)" \
+        if _backend_started() else ""
+    return MallocTuning(True, f"glibc {version().decode()}: one arena, no mmap, no trim{late}")
