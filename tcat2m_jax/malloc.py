@@ -7,20 +7,22 @@ in again, page by page, and the kernel zeroes every page. Measured on this proje
 machine (glibc 2.36), minor page faults per step at the paper's sizes: masked transformer
 ~189,000 (~740 MiB), residual transformer ~215,000, tokenizer with KCB ~235,000, without KCB
 ~51,000. With one malloc arena, mmap off and heap trimming off, freed blocks stay in the heap
-and the next run reuses them (0-20,000 faults per step), and the steps take less time (medians
-of interleaved runs, default -> tuned): masked 2.69 -> 2.52-2.54 s, residual 2.92-2.94 ->
-2.77 s, tokenizer with KCB 5.50 -> 5.34-5.42 s, without KCB 1.46-1.49 -> 1.45 s.
+and later runs reuse them: once the heap has grown to fit (the first few steps), a step
+faults no page at all. Interleaved runs of the same code, glibc's defaults -> these settings
+(medians): masked step 2.694/2.707 -> 2.554/2.525 s, residual 2.949/2.964 -> 2.796/2.796 s,
+tokenizer with KCB 5.509/5.530 -> 5.381/5.401 s, without KCB 1.476/1.487 -> 1.462/1.458 s.
 
     tune_malloc() -> MallocTuning      (done once by `import tcat2m_jax`)
     MALLOC: MallocTuning               what the import did
 
-Set `TCAT2M_JAX_MALLOC=system` before starting Python to keep glibc's defaults. The cost of
-the tuned settings: the process keeps the heap it once grew to (up to 2 GiB of freed memory at
-its top is not returned to the system), and all threads share one arena (no contention
-measured here; XLA:CPU allocates a few large blocks per run). The arena setting only reaches
-threads that had not yet allocated, so it must run before JAX starts its backend: importing
-`tcat2m_jax` before the first JAX computation does that. Other platforms and C libraries are
-left alone.
+Set `TCAT2M_JAX_MALLOC=system` (or `off`) before starting Python to keep glibc's defaults.
+The cost of the tuned settings: freed memory is never returned to the system, and the heap
+holds fragments besides the blocks in use (measured: 1.27 GB of heap for 1.04 GB in use after
+masked-transformer steps, 2.33 GB for 1.22 GB after residual steps in the same process); all
+threads share one arena (no contention measured here: XLA:CPU allocates a few large blocks
+per run). The arena setting only reaches threads that had not allocated yet, so it has to
+come before JAX starts its backend: importing `tcat2m_jax` before the first JAX computation
+does that. Other platforms and C libraries are left alone.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from typing import NamedTuple
 __all__ = ["ENV", "MallocTuning", "tune_malloc"]
 
 ENV = "TCAT2M_JAX_MALLOC"
-_CHOICES = ("tuned", "system")
+_CHOICES = ("tuned", "system", "off")  # "off": the same as "system"
 
 # mallopt parameters (glibc <malloc.h>)
 _M_TRIM_THRESHOLD = -1
@@ -60,12 +62,12 @@ def _backend_started() -> bool:
 
 def tune_malloc() -> MallocTuning:
     """Apply the settings above through glibc's `mallopt` unless `$TCAT2M_JAX_MALLOC` is
-    `system`, the platform is not Linux or the C library is not glibc."""
+    `system` or `off`, the platform is not Linux or the C library is not glibc."""
     choice = os.environ.get(ENV, "tuned").strip().lower()
     if choice not in _CHOICES:
         raise ValueError(f"${ENV}: expected one of {_CHOICES}, got {os.environ[ENV]!r}")
-    if choice == "system":
-        return MallocTuning(False, f"${ENV}=system: glibc defaults kept")
+    if choice in ("system", "off"):
+        return MallocTuning(False, f"${ENV}={choice}: glibc defaults kept")
     if not sys.platform.startswith("linux"):
         return MallocTuning(False, f"not Linux ({sys.platform})")
     try:

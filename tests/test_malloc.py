@@ -68,9 +68,10 @@ def test_tuning_stops_the_per_call_page_faults():
 
 
 def test_opt_out_and_bad_values(monkeypatch):
-    monkeypatch.setenv(ENV, " System ")
-    result = tune_malloc()
-    assert not result.applied and "system" in result.reason
+    for choice in (" System ", "off"):
+        monkeypatch.setenv(ENV, choice)
+        result = tune_malloc()
+        assert not result.applied and choice.strip().lower() in result.reason
     monkeypatch.setenv(ENV, "fast")
     with pytest.raises(ValueError, match=ENV) as e:
         tune_malloc()
