@@ -17,12 +17,13 @@ tokenizer with KCB 5.509/5.530 -> 5.381/5.401 s, without KCB 1.476/1.487 -> 1.46
 
 Set `TCAT2M_JAX_MALLOC=system` (or `off`) before starting Python to keep glibc's defaults.
 The cost of the tuned settings: freed memory is never returned to the system, and the heap
-holds fragments besides the blocks in use (measured: 1.27 GB of heap for 1.04 GB in use after
-masked-transformer steps, 2.33 GB for 1.22 GB after residual steps in the same process); all
-threads share one arena (no contention measured here: XLA:CPU allocates a few large blocks
-per run). The arena setting only reaches threads that had not allocated yet, so it has to
-come before JAX starts its backend: importing `tcat2m_jax` before the first JAX computation
-does that. Other platforms and C libraries are left alone.
+holds fragments besides the blocks in use (measured in one process that generated 32 motions,
+then ran masked-transformer steps, then residual ones: 1.27 GB of heap for 1.04 GB in use
+after the masked steps, 2.33 GB for 1.22 GB after the residual ones); all threads share one
+arena (no contention measured here: XLA:CPU allocates a few large blocks per run). The arena
+setting only reaches threads that had not allocated yet, so it has to come before JAX starts
+its backend: importing `tcat2m_jax` before the first JAX computation does that. Other
+platforms and C libraries are left alone.
 """
 
 from __future__ import annotations
