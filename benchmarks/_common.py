@@ -22,7 +22,11 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-import tcat2m_jax  # before any computation: its malloc tuning (tcat2m_jax.malloc) must come first
+import tcat2m_jax.malloc
+
+# Before any computation: the benchmarks time steady-state steps, so they run with the malloc
+# settings of the training commands (tcat2m_jax/malloc.py; TCAT2M_JAX_MALLOC=system opts out).
+tcat2m_jax.malloc.tune_malloc_if_requested(default=True)
 
 
 def parse_args(description: str, extra: Callable[[argparse.ArgumentParser], None] | None = None
@@ -124,7 +128,7 @@ def machine_info(smoke: bool) -> dict[str, Any]:
         "jax": jax.__version__,
         "devices": [str(d) for d in jax.devices()],
         "cpu_count": os.cpu_count(),
-        "malloc": tcat2m_jax.MALLOC._asdict(),
+        "malloc": tcat2m_jax.malloc.status()._asdict(),
         "matmul_f32": matmul_gflops(n=256 if smoke else 2048, repeats=2 if smoke else 5),
     }
 

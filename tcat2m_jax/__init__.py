@@ -7,15 +7,17 @@
 
 from __future__ import annotations
 
-from tcat2m_jax.malloc import tune_malloc
+from tcat2m_jax.malloc import tune_malloc, tune_malloc_if_requested
 
 __version__ = "0.1.0"
 
-__all__ = ["MALLOC", "Motions", "Pipeline", "__version__", "enable_compilation_cache", "load"]
+__all__ = ["Motions", "Pipeline", "__version__", "enable_compilation_cache", "load",
+           "tune_malloc"]
 
-# Before any JAX computation: keep XLA:CPU's per-step buffers mapped (glibc; see
-# `tcat2m_jax.malloc`, `TCAT2M_JAX_MALLOC=system` opts out).
-MALLOC = tune_malloc()
+# Only with TCAT2M_JAX_MALLOC=tuned: glibc malloc kept from re-mapping XLA:CPU's per-step
+# buffers (see `tcat2m_jax.malloc`; the training commands apply it by default). It has to come
+# before any JAX computation, hence here.
+tune_malloc_if_requested(default=False)
 
 
 def load(run_dir, **kwargs):

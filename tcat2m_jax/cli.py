@@ -320,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--coordinator", default=None, help="host:port of process 0")
         p.add_argument("--num-processes", type=_positive_int("--num-processes"), default=None)
         p.add_argument("--process-id", type=int, default=None)
-        p.set_defaults(func=func)
+        p.set_defaults(func=func, tuned_malloc=True)
 
     p = sub.add_parser("generate", help="text -> motion (features, joints, animation, BVH)")
     p.add_argument("prompt", nargs="*", help="one or more prompts")
@@ -392,6 +392,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from tcat2m_jax.compile_cache import enable_compilation_cache
+    from tcat2m_jax.malloc import tune_malloc_if_requested
+
+    try:  # training: steps run thousands of times, so keep their buffers mapped (malloc.py)
+        tune_malloc_if_requested(default=getattr(args, "tuned_malloc", False))
+    except ValueError as e:
+        print(f"tcat2m: error: {e}", file=sys.stderr)
+        return 2
 
     enable_compilation_cache()  # $TCAT2M_COMPILATION_CACHE, default ~/.cache/tcat2m_jax/xla
     try:

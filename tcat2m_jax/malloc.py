@@ -12,18 +12,25 @@ faults no page at all. Interleaved runs of the same code, glibc's defaults -> th
 (medians): masked step 2.694/2.707 -> 2.554/2.525 s, residual 2.949/2.964 -> 2.796/2.796 s,
 tokenizer with KCB 5.509/5.530 -> 5.381/5.401 s, without KCB 1.476/1.487 -> 1.462/1.458 s.
 
-    tune_malloc() -> MallocTuning      (done once by `import tcat2m_jax`)
-    MALLOC: MallocTuning               what the import did
+    tune_malloc() -> MallocTuning          apply now (unless $TCAT2M_JAX_MALLOC is system/off)
+    tune_malloc_if_requested(*, default)   the same if $TCAT2M_JAX_MALLOC=tuned, or if it is
+        -> MallocTuning                    unset and `default` is True
+    status() -> MallocTuning | None        what the last of these calls did
 
-Set `TCAT2M_JAX_MALLOC=system` (or `off`) before starting Python to keep glibc's defaults.
-The cost of the tuned settings: freed memory is never returned to the system, and the heap
-holds fragments besides the blocks in use (measured in one process that generated 32 motions,
-then ran masked-transformer steps, then residual ones: 1.27 GB of heap for 1.04 GB in use
-after the masked steps, 2.33 GB for 1.22 GB after the residual ones); all threads share one
-arena (no contention measured here: XLA:CPU allocates a few large blocks per run). The arena
-setting only reaches threads that had not allocated yet, so it has to come before JAX starts
-its backend: importing `tcat2m_jax` before the first JAX computation does that. Other
-platforms and C libraries are left alone.
+Who applies it: the training commands (`tcat2m train-*`) and the benchmarks, before any JAX
+computation. `import tcat2m_jax` applies it only when `TCAT2M_JAX_MALLOC=tuned`;
+`TCAT2M_JAX_MALLOC=system` (or `off`) keeps glibc's defaults everywhere. It is not the
+default everywhere because of what it costs:
+- compilation: XLA's code generation threads then share one arena, and compiling takes
+  longer (the tokenizer step without KCB: 10.7 -> 13.4 s; with `GLIBC_TUNABLES=
+  glibc.malloc.arena_max=1` alone 13.6 s, with mmap and trimming off alone 10.9 s). Programs
+  compiled once and run for thousands of steps win; a short generation process would lose.
+- memory: freed memory is never returned to the system, and the heap holds fragments besides
+  the blocks in use (measured in one process that generated 32 motions, then ran
+  masked-transformer steps, then residual ones: 1.27 GB of heap for 1.04 GB in use after the
+  masked steps, 2.33 GB for 1.22 GB after the residual ones).
+The arena setting only reaches threads that had not allocated yet, so it has to come before
+JAX starts its backend. Other platforms and C libraries are left alone.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import os
 import sys
 from typing import NamedTuple
 
-__all__ = ["ENV", "MallocTuning", "tune_malloc"]
+__all__ = ["ENV", "MallocTuning", "status", "tune_malloc", "tune_malloc_if_requested"]
 
 ENV = "TCAT2M_JAX_MALLOC"
 _CHOICES = ("tuned", "system", "off")  # "off": the same as "system"
@@ -50,6 +57,8 @@ class MallocTuning(NamedTuple):
     reason: str  # what was done, or why nothing was
 
 
+_last: MallocTuning | None = None  # what the last tune_malloc* call did
+
 def _backend_started() -> bool:
     if "jax" not in sys.modules:  # not imported yet: nothing can have started
         return False
@@ -61,14 +70,42 @@ def _backend_started() -> bool:
     return bool(started()) if started is not None else False
 
 
+def _requested() -> str | None:
+    value = os.environ.get(ENV)
+    if value is None or not value.strip():
+        return None
+    choice = value.strip().lower()
+    if choice not in _CHOICES:
+        raise ValueError(f"${ENV}: expected one of {_CHOICES}, got {value!r}")
+    return "system" if choice == "off" else choice
+
+
+def status() -> MallocTuning | None:
+    """What the last `tune_malloc*` call in this process did (None: none was made)."""
+    return _last
+
+
+def tune_malloc_if_requested(*, default: bool) -> MallocTuning:
+    """`tune_malloc()` if `$TCAT2M_JAX_MALLOC` is `tuned`, or if it is unset and `default`."""
+    global _last
+    choice = _requested()
+    if choice is None and not default:
+        _last = MallocTuning(False, f"glibc defaults kept (not requested; ${ENV}=tuned would)")
+        return _last
+    return tune_malloc()
+
+
 def tune_malloc() -> MallocTuning:
     """Apply the settings above through glibc's `mallopt` unless `$TCAT2M_JAX_MALLOC` is
     `system` or `off`, the platform is not Linux or the C library is not glibc."""
-    choice = os.environ.get(ENV, "tuned").strip().lower()
-    if choice not in _CHOICES:
-        raise ValueError(f"${ENV}: expected one of {_CHOICES}, got {os.environ[ENV]!r}")
-    if choice in ("system", "off"):
-        return MallocTuning(False, f"${ENV}={choice}: glibc defaults kept")
+    global _last
+    _last = _tune(_requested())
+    return _last
+
+
+def _tune(choice: str | None) -> MallocTuning:
+    if choice == "system":
+        return MallocTuning(False, f"${ENV}={os.environ[ENV].strip().lower()}: glibc defaults kept")
     if not sys.platform.startswith("linux"):
         return MallocTuning(False, f"not Linux ({sys.platform})")
     try:

@@ -1,4 +1,4 @@
-"""glibc malloc tuning done by `import tcat2m_jax` (tcat2m_jax/malloc.py)."""
+"""glibc malloc tuning (tcat2m_jax/malloc.py): who applies it, and that it stops the faults."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import textwrap
 
 import pytest
 
-import tcat2m_jax
-from tcat2m_jax.malloc import ENV, tune_malloc
+from tcat2m_jax import cli
+from tcat2m_jax.malloc import ENV, tune_malloc, tune_malloc_if_requested
 
 
 def _glibc() -> bool:
@@ -26,20 +26,23 @@ needs_glibc = pytest.mark.skipif(not _glibc(), reason="glibc (Linux) only")
 
 # Page faults per call of a jitted program whose 48 MiB output is above glibc's largest mmap
 # threshold (32 MiB): with glibc's defaults every call maps fresh pages (48 MiB / 4 KiB =
-# 12,288 faults); tuned, the freed block is reused once the heap has settled.
+# 12,288 faults); tuned, the freed block is reused once the heap has settled (under load the
+# order of frees varies and the heap may grow again now and then, hence the quietest window).
 _FAULTS = textwrap.dedent("""
     import resource
-    import tcat2m_jax
+    import tcat2m_jax.malloc
     import jax, jax.numpy as jnp
     f = jax.jit(lambda x: jnp.sin(x) * 2.0)
     x = jnp.ones((12 * 2**20,), jnp.float32)
-    for _ in range(30):  # the tuned heap settles within ~10 calls
+    for _ in range(20):  # the tuned heap settles within ~10 calls on a quiet machine
         f(x).block_until_ready()
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    for _ in range(5):
-        f(x).block_until_ready()
-    faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 5
-    print(tcat2m_jax.MALLOC.applied, faults)
+    windows = []  # faults per call over windows of 5 calls; the quietest one is reported
+    for _ in range(6):
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(5):
+            f(x).block_until_ready()
+        windows.append((resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 5)
+    print(tcat2m_jax.malloc.status().applied, min(windows))
 """)
 
 
@@ -50,12 +53,20 @@ def _faults_per_call(choice: str) -> tuple[bool, float]:
     return out[-2] == "True", float(out[-1])
 
 
+def _status_after_import(choice: str | None) -> str:
+    env = {k: v for k, v in os.environ.items() if k != ENV}
+    if choice is not None:
+        env[ENV] = choice
+    code = "import tcat2m_jax.malloc as m; print(m.status())"
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True, timeout=120).stdout
+
+
 @needs_glibc
-def test_import_applies_the_tuning():
-    if os.environ.get(ENV, "tuned") == "system":
-        pytest.skip(f"{ENV}=system in this environment")
-    assert tcat2m_jax.MALLOC.applied
-    assert tcat2m_jax.MALLOC.reason.startswith("glibc ")
+def test_import_tunes_only_on_request():
+    assert "applied=False" in _status_after_import(None)
+    assert "applied=True" in _status_after_import("tuned")
+    assert "applied=False" in _status_after_import("system")
 
 
 @needs_glibc
@@ -76,6 +87,30 @@ def test_opt_out_and_bad_values(monkeypatch):
     with pytest.raises(ValueError, match=ENV) as e:
         tune_malloc()
     assert "'fast'" in str(e.value) and "tuned" in str(e.value)
+
+
+def test_training_commands_ask_for_it(monkeypatch, tmp_path):
+    import tcat2m_jax.malloc
+
+    calls = []
+    monkeypatch.setattr(tcat2m_jax.malloc, "tune_malloc_if_requested",
+                        lambda *, default: calls.append(default))
+    missing = str(tmp_path / "missing")
+    cli.main(["train-vq", "--data", missing, "--workdir", str(tmp_path / "w")])
+    cli.main(["render", missing, "--out", str(tmp_path / "a.gif")])
+    assert calls == [True, False]
+
+
+def test_bad_value_is_a_cli_error(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv(ENV, "fast")
+    code = cli.main(["render", str(tmp_path / "x.npy"), "--out", str(tmp_path / "a.gif")])
+    assert code == 2 and ENV in capsys.readouterr().err
+
+
+def test_not_requested(monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    result = tune_malloc_if_requested(default=False)
+    assert not result.applied and "not requested" in result.reason
 
 
 @needs_glibc
