@@ -16,8 +16,15 @@ __all__ = ["Motions", "Pipeline", "__version__", "enable_compilation_cache", "lo
 
 # Only with TCAT2M_JAX_MALLOC=tuned: glibc malloc kept from re-mapping XLA:CPU's per-step
 # buffers (see `tcat2m_jax.malloc`; the training commands apply it by default). It has to come
-# before any JAX computation, hence here.
-tune_malloc_if_requested(default=False)
+# before any JAX computation, hence here. A bad value warns here; the CLI and `tune_malloc()`
+# stop on it.
+try:
+    tune_malloc_if_requested(default=False)
+except ValueError as _error:
+    import warnings
+
+    warnings.warn(f"{_error}; glibc defaults kept", stacklevel=2)
+    del _error
 
 
 def load(run_dir, **kwargs):

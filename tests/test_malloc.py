@@ -107,6 +107,19 @@ def test_bad_value_is_a_cli_error(monkeypatch, tmp_path, capsys):
     assert code == 2 and ENV in capsys.readouterr().err
 
 
+def test_bad_value_warns_on_import_and_stops_the_cli(tmp_path):
+    env = {**os.environ, ENV: "fast"}
+    code = "import warnings; warnings.simplefilter('always'); import tcat2m_jax"
+    warned = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                            text=True, timeout=120)
+    assert warned.returncode == 0 and ENV in warned.stderr and "'fast'" in warned.stderr
+    cli_run = subprocess.run([sys.executable, "-m", "tcat2m_jax.cli", "render",
+                              str(tmp_path / "x.npy"), "--out", str(tmp_path / "a.gif")],
+                             env=env, capture_output=True, text=True, timeout=120)
+    assert cli_run.returncode == 2
+    assert "tcat2m: error:" in cli_run.stderr and ENV in cli_run.stderr
+
+
 def test_not_requested(monkeypatch):
     monkeypatch.delenv(ENV, raising=False)
     result = tune_malloc_if_requested(default=False)
