@@ -59,6 +59,7 @@ class MallocTuning(NamedTuple):
 
 _last: MallocTuning | None = None  # what the last tune_malloc* call did
 
+
 def _backend_started() -> bool:
     if "jax" not in sys.modules:  # not imported yet: nothing can have started
         return False
@@ -91,8 +92,9 @@ def tune_malloc_if_requested(*, default: bool) -> MallocTuning:
     choice = _requested()
     if choice is None and not default:
         _last = MallocTuning(False, f"glibc defaults kept (not requested; ${ENV}=tuned would)")
-        return _last
-    return tune_malloc()
+    else:
+        _last = _tune(choice)
+    return _last
 
 
 def tune_malloc() -> MallocTuning:

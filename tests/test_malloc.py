@@ -46,20 +46,23 @@ _FAULTS = textwrap.dedent("""
 """)
 
 
+def _python(choice: str | None, *args: str, check: bool = True
+            ) -> subprocess.CompletedProcess:
+    """`python *args` in a fresh process with $TCAT2M_JAX_MALLOC = `choice` (None: unset)."""
+    env = {k: v for k, v in os.environ.items() if k != ENV}
+    if choice is not None:
+        env[ENV] = choice
+    return subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True,
+                          check=check, timeout=300)
+
+
 def _faults_per_call(choice: str) -> tuple[bool, float]:
-    env = {**os.environ, ENV: choice}
-    out = subprocess.run([sys.executable, "-c", _FAULTS], env=env, capture_output=True,
-                         text=True, check=True, timeout=300).stdout.split()
+    out = _python(choice, "-c", _FAULTS).stdout.split()
     return out[-2] == "True", float(out[-1])
 
 
 def _status_after_import(choice: str | None) -> str:
-    env = {k: v for k, v in os.environ.items() if k != ENV}
-    if choice is not None:
-        env[ENV] = choice
-    code = "import tcat2m_jax.malloc as m; print(m.status())"
-    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                          check=True, timeout=120).stdout
+    return _python(choice, "-c", "import tcat2m_jax.malloc as m; print(m.status())").stdout
 
 
 @needs_glibc
@@ -108,14 +111,11 @@ def test_bad_value_is_a_cli_error(monkeypatch, tmp_path, capsys):
 
 
 def test_bad_value_warns_on_import_and_stops_the_cli(tmp_path):
-    env = {**os.environ, ENV: "fast"}
     code = "import warnings; warnings.simplefilter('always'); import tcat2m_jax"
-    warned = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
-                            text=True, timeout=120)
+    warned = _python("fast", "-c", code, check=False)
     assert warned.returncode == 0 and ENV in warned.stderr and "'fast'" in warned.stderr
-    cli_run = subprocess.run([sys.executable, "-m", "tcat2m_jax.cli", "render",
-                              str(tmp_path / "x.npy"), "--out", str(tmp_path / "a.gif")],
-                             env=env, capture_output=True, text=True, timeout=120)
+    cli_run = _python("fast", "-m", "tcat2m_jax.cli", "render", str(tmp_path / "x.npy"),
+                      "--out", str(tmp_path / "a.gif"), check=False)
     assert cli_run.returncode == 2
     assert "tcat2m: error:" in cli_run.stderr and ENV in cli_run.stderr
 
