@@ -20,6 +20,13 @@ Why (measured here, 2 cores, float32):
   Its input gradient is then a stride-1 convolution too, instead of XLA's convolution over the
   zero-dilated output gradient ([32, 64, 512] input: 36 -> 29 ms). The kernel gradient keeps
   XLA's strided form, which is faster than the blocked one (27 vs 34 ms).
+- A 1-tap, stride-1, unpadded convolution (the residual blocks' 1x1 convs) is a dense map of
+  the channels: `ops.linear.linear`. Its kernel gradient is then one dot over the B T rows,
+  without the [I, T, B] transpose of the activations that XLA's kernel gradient reads (a
+  full-reversal copy its CPU emitter runs at ~1 GB/s: 1-5 ms per [32, T, 512] activation on
+  a 2-core Zen 3), and its input gradient reads the kernel transposed in the dot. Same step,
+  both forms compiled in one process and timed alternately (Zen 3, matmul ~175 GFLOP/s):
+  without KCB 0.7168 -> 0.7078 s and 0.7195 -> 0.7104 s.
 A/B of the whole tokenizer step (batch 32, paper config, git worktree of the previous commit
 against this one, run alternately): without KCB 1.493/1.488/1.488 -> 1.475/1.471/1.477 s, with
 KCB 5.788/5.632 -> 5.764/5.593 s.
@@ -32,6 +39,8 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
+
+from tcat2m_jax.ops.linear import linear
 
 __all__ = ["conv1d"]
 
@@ -117,6 +126,8 @@ def conv1d(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
     if x.shape[1] + lo + hi < (kernel.shape[0] - 1) * dilation + 1:
         raise ValueError(f"conv1d: {x.shape[1]} frames (+ padding {padding}) are fewer than "
                          f"the kernel's span {(kernel.shape[0] - 1) * dilation + 1}")
+    if kernel.shape[0] == 1 and stride == 1 and (lo, hi) == (0, 0):
+        return linear(x, kernel[0], bias)  # a 1x1 conv maps channels (dilation is moot)
     if stride == 1:
         y = _conv_unit_stride(x, kernel, (lo, hi), dilation)
     elif dilation == 1 and lo == hi and kernel.shape[0] % stride == 0:
