@@ -93,6 +93,32 @@ def test_float32_matches_at_rounding_level_and_backward_has_no_kernel_flip():
     assert kernel_reverses == []
 
 
+def test_one_by_one_conv_is_a_dense_map_in_values_gradients_and_compiled_form():
+    x = jax.random.normal(jax.random.key(11), (4, 12, 24), jnp.float32)
+    w = jax.random.normal(jax.random.key(12), (1, 24, 16), jnp.float32) * 0.2
+    b = jax.random.normal(jax.random.key(13), (16,), jnp.float32)
+
+    def loss(fn):
+        return lambda x, w, b: jnp.sum(jnp.sin(fn(x, w, b)))
+
+    def ours(x, w, b):
+        return conv1d(x, w, b, dilation=3)  # dilation does not matter with one tap
+
+    def ref(x, w, b):
+        return _plain(x, w, b, 1, (0, 0), 1)
+
+    np.testing.assert_allclose(jax.jit(ours)(x, w, b), ref(x, w, b), rtol=1e-5, atol=1e-5)
+    grad = jax.jit(jax.grad(loss(ours), argnums=(0, 1, 2)))
+    for a, r in zip(grad(x, w, b), jax.grad(loss(ref), argnums=(0, 1, 2))(x, w, b), strict=True):
+        assert a.shape == r.shape
+        np.testing.assert_allclose(a, r, rtol=1e-4, atol=1e-4)
+    # Forward and backward are dots: no convolution (whose kernel gradient reads the
+    # activations transposed) is left in the compiled program.
+    hlo = grad.lower(x, w, b).compile().as_text()
+    assert " convolution(" not in hlo
+    assert " dot(" in hlo or "dot_general" in hlo or "ynn" in hlo
+
+
 def test_bad_arguments_raise():
     x = jnp.zeros((2, 8, 5))
     with pytest.raises(ValueError, match=r"x \[B, T, I\] and kernel \[K, I, O\]"):
