@@ -133,15 +133,32 @@ def machine_info(smoke: bool) -> dict[str, Any]:
     }
 
 
-def torch_reference_times(path: str | None) -> dict[str, float]:
-    """`case -> median_s` from a `benchmarks/torch_reference.py` JSON (empty without a path)."""
+def torch_reference_cases(path: str | None) -> dict[str, dict[str, Any]]:
+    """`case -> result` from a `benchmarks/torch_reference.py` JSON (empty without a path)."""
     if not path:
         return {}
     with open(path) as f:
         doc = json.load(f)
     if doc.get("skipped"):
         raise SystemExit(f"--torch-reference {path}: that run was skipped ({doc['skipped']})")
-    return {c["case"]: float(c["median_s"]) for c in doc.get("cases", []) if "median_s" in c}
+    return {c["case"]: c for c in doc.get("cases", []) if "median_s" in c}
+
+
+def torch_reference_times(path: str | None) -> dict[str, float]:
+    """`case -> median_s` from a `benchmarks/torch_reference.py` JSON (empty without a path)."""
+    return {k: float(c["median_s"]) for k, c in torch_reference_cases(path).items()}
+
+
+def reference_utilisation(reference_gflop: float, median_s: float, matmul_gflops: float
+                          ) -> dict[str, float]:
+    """Throughput counted with the reference computation's FLOPs (the PyTorch re-creation's
+    `torch.utils.flop_counter` count of the same step), as the issues count the official
+    code's GFLOP/s. Where our step computes the same result with fewer multiply-adds (the KCB's
+    folded memory, the up-sampling as 2-tap convs), this is higher than XLA's count of what
+    runs (`gflops`); both are reported."""
+    gflops = reference_gflop / median_s
+    return {"reference_gflop": reference_gflop, "reference_gflops": gflops,
+            "reference_fraction_of_matmul": gflops / matmul_gflops}
 
 
 def emit(name: str, args: argparse.Namespace, cases: list[dict[str, Any]],

@@ -18,6 +18,7 @@ machine's matmul GFLOP/s measured in this run is in `machine`.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import _common
 import jax
@@ -48,18 +49,28 @@ def build(config):
                     res_model=res, text_encoder=None)
 
 
-def time_generate(pipe, frames, *, repeats, bucket=True):
+def generate_fn(pipe, frames, *, bucket=True) -> Callable[[int], None]:
+    """`call(seed)`: the whole pipeline for `frames` (one motion per entry), random conditions."""
     cond = np.asarray(jax.random.normal(jax.random.key(5), (len(frames), TEXT_DIM)), np.float32)
     frames = np.asarray(frames, np.int32)
+
+    def call(seed: int) -> None:
+        pipe.generate_from_features(cond, frames, key=jax.random.key(seed), bucket=bucket)
+
+    return call
+
+
+def time_generate(pipe, frames, *, repeats, bucket=True):
+    call = generate_fn(pipe, frames, bucket=bucket)
     t0 = time.perf_counter()
-    pipe.generate_from_features(cond, frames, key=jax.random.key(0), bucket=bucket)
+    call(0)
     first = time.perf_counter() - t0
     for r in range(_common.SETTLE_CALLS):
-        pipe.generate_from_features(cond, frames, key=jax.random.key(100 + r), bucket=bucket)
+        call(100 + r)
     times = []
     for r in range(repeats):
         t0 = time.perf_counter()
-        pipe.generate_from_features(cond, frames, key=jax.random.key(r + 1), bucket=bucket)
+        call(r + 1)
         times.append(time.perf_counter() - t0)
     med = float(np.median(times))
     return {"first_call_s": first, "compile_s_est": max(0.0, first - med), "median_s": med,
@@ -67,7 +78,9 @@ def time_generate(pipe, frames, *, repeats, bucket=True):
             "repeats": repeats}
 
 
-def time_train_step(config, stage, batch_size, *, repeats):
+def train_step_fn(config, stage, batch_size) -> tuple[Callable[[], None], float]:
+    """The jitted masked ("mask") or residual ("res") transformer step as a no-argument call
+    (state fed back inside; blocks), and XLA's FLOP count of one step."""
     model = build_stage_model(stage, config, TEXT_DIM, seed=0)
     tr = config.transformer_train
     model_def, state = init_state(model, tr)
@@ -79,22 +92,30 @@ def time_train_step(config, stage, batch_size, *, repeats):
              "lengths": jnp.full((batch_size,), n, jnp.int32),
              "frames": jnp.full((batch_size,), 4 * n, jnp.int32),
              "cond": jnp.asarray(rng.normal(size=(batch_size, TEXT_DIM)), jnp.float32)}
+    cost = step.lower(state, batch).compile().cost_analysis()
+    flops = float(cost.get("flops", 0.0)) if isinstance(cost, dict) else 0.0
+    holder = {"state": state}
+
+    def call() -> None:
+        holder["state"], m = step(holder["state"], batch)
+        jax.block_until_ready(m)
+
+    return call, flops
+
+
+def time_train_step(config, stage, batch_size, *, repeats):
+    call, flops = train_step_fn(config, stage, batch_size)
     t0 = time.perf_counter()
-    state, m = step(state, batch)
-    jax.block_until_ready(m)
+    call()
     first = time.perf_counter() - t0
     for _ in range(_common.SETTLE_CALLS):
-        state, m = step(state, batch)
-        jax.block_until_ready(m)
+        call()
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        state, m = step(state, batch)
-        jax.block_until_ready(m)
+        call()
         times.append(time.perf_counter() - t0)
     med = float(np.median(times))
-    cost = step.lower(state, batch).compile().cost_analysis()
-    flops = float(cost.get("flops", 0.0)) if isinstance(cost, dict) else 0.0
     return {"first_call_s": first, "median_s": med, "min_s": float(np.min(times)),
             "gflop": flops / 1e9, "gflops": flops / med / 1e9 if flops else None,
             "repeats": repeats}

@@ -409,16 +409,8 @@ def adamw(model, weight_decay: float):
 
 def run_timed(fn: Callable[[], Any], repeats: int, count_flops: bool) -> dict[str, Any]:
     """One warm-up call (which also counts FLOPs), then `repeats` timed calls."""
-    flops = None
     t0 = time.perf_counter()
-    if count_flops:
-        from torch.utils.flop_counter import FlopCounterMode
-
-        with FlopCounterMode(display=False) as counter:
-            fn()
-        flops = float(counter.get_total_flops())
-    else:
-        fn()
+    flops = count_gflop(fn) if count_flops else (fn(), None)[1]
     warmup = time.perf_counter() - t0
     times, parts = [], []
     for _ in range(max(1, repeats)):
@@ -431,14 +423,15 @@ def run_timed(fn: Callable[[], Any], repeats: int, count_flops: bool) -> dict[st
     result: dict[str, Any] = {"warmup_s": warmup, "median_s": med, "min_s": min(times),
                               "max_s": max(times), "repeats": len(times)}
     if flops is not None:
-        result["gflop"] = flops / 1e9
-        result["gflops"] = flops / med / 1e9
+        result["gflop"] = flops
+        result["gflops"] = flops / med
     if parts:
         result["split_median_s"] = {k: statistics.median(p[k] for p in parts) for k in parts[0]}
     return result
 
 
-def vq_case(s: Sizes, kcb: bool, repeats: int, count_flops: bool) -> dict[str, Any]:
+def vq_step_fn(s: Sizes, kcb: bool) -> Callable[[], Any]:
+    """One tokenizer training step per call (batch 32, 64-frame windows)."""
     model = RVQVAE(s, kcb).train()
     opt = adamw(model, 0.0)
     motion = torch.randn(s.vq_batch, s.window, s.feat)
@@ -451,12 +444,11 @@ def vq_case(s: Sizes, kcb: bool, repeats: int, count_flops: bool) -> dict[str, A
         torch.nn.utils.clip_grad_value_(model.parameters(), 0.1)
         opt.step()
 
-    r = run_timed(step, repeats, count_flops)
-    r.update(batch=s.vq_batch, frames=s.window, samples_per_s=s.vq_batch / r["median_s"])
-    return r
+    return step
 
 
-def transformer_case(s: Sizes, kind: str, repeats: int, count_flops: bool) -> dict[str, Any]:
+def transformer_step_fn(s: Sizes, kind: str) -> Callable[[], Any]:
+    """One masked ("mask") or residual ("res") transformer training step per call."""
     model = TokenTransformer(s, kind).train()
     opt = adamw(model, 1e-5)
     cond = torch.randn(s.t_batch, s.clip_dim)
@@ -472,13 +464,11 @@ def transformer_case(s: Sizes, kind: str, repeats: int, count_flops: bool) -> di
         loss_fn(model, codes, cond).backward()
         opt.step()
 
-    r = run_timed(step, repeats, count_flops)
-    r.update(batch=s.t_batch, tokens=s.tokens, samples_per_s=s.t_batch / r["median_s"])
-    return r
+    return step
 
 
-def generate_case(s: Sizes, models: tuple, batch: int, repeats: int,
-                  count_flops: bool) -> dict[str, Any]:
+def generate_fn(s: Sizes, models: tuple, batch: int) -> Callable[[], dict[str, float]]:
+    """The whole generation pipeline for `batch` motions per call; returns its split times."""
     mask_model, res_model, vq = models
     cond = torch.randn(batch, s.clip_dim)
 
@@ -486,9 +476,31 @@ def generate_case(s: Sizes, models: tuple, batch: int, repeats: int,
         with torch.inference_mode():
             return generate(s, mask_model, res_model, vq, cond)[1]
 
-    r = run_timed(call, repeats, count_flops)
-    r.update(batch=batch, frames=s.gen_frames, samples_per_s=batch / r["median_s"])
-    return r
+    return call
+
+
+def case_fn(name: str, s: Sizes, gen_models: list) -> tuple[Callable[[], Any], dict[str, Any]]:
+    """The callable of case `name` and its fixed facts (batch, frames or tokens).
+    `gen_models` caches the generation models across the two generation cases."""
+    if name.startswith("vq_step"):
+        return vq_step_fn(s, name.endswith("kcb_on")), {"batch": s.vq_batch, "frames": s.window}
+    if name in ("mask_step_b64", "res_step_b64"):
+        return transformer_step_fn(s, name.split("_")[0]), {"batch": s.t_batch,
+                                                            "tokens": s.tokens}
+    if not gen_models:
+        gen_models.extend([TokenTransformer(s, "mask").eval(), TokenTransformer(s, "res").eval(),
+                           RVQVAE(s, kcb=True).eval()])
+    batch = 1 if name == "generate_b1_196" else s.gen_batch
+    return generate_fn(s, tuple(gen_models), batch), {"batch": batch, "frames": s.gen_frames}
+
+
+def count_gflop(fn: Callable[[], Any]) -> float:
+    """GFLOP of one call by `torch.utils.flop_counter` (matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return float(counter.get_total_flops()) / 1e9
 
 
 def matmul_gflops(n: int, repeats: int) -> dict[str, float]:
@@ -519,6 +531,54 @@ def machine_info(smoke: bool) -> dict[str, Any]:
     }
 
 
+def serve(names: list[str], s: Sizes, inp, out, *, smoke: bool = False) -> int:
+    """`--serve`: build and warm up `names`, then answer one JSON command per input line.
+
+    For `benchmarks/versus_torch.py`, which alternates these calls with its own so that both
+    libraries are timed under the same load. First line out: `{"ready": true, "machine": ...,
+    "cases": {name: {"gflop": ..., "batch": ...}}}`. Commands and replies:
+        {"op": "run", "case": NAME, "calls": K}   -> {"times": [K seconds], "splits": [...]}
+        {"op": "matmul", "n": N, "repeats": R}     -> matmul_gflops(N, R)
+        {"op": "quit"}                             -> exits 0
+    A bad command gets {"error": "..."} and the server goes on.
+    """
+    def reply(doc: dict[str, Any]) -> None:
+        out.write(json.dumps(doc) + "\n")
+        out.flush()
+
+    gen_models: list = []
+    fns, facts = {}, {}
+    for name in names:
+        fns[name], info = case_fn(name, s, gen_models)
+        fns[name]()  # warm-up, outside the FLOP counter's overhead
+        facts[name] = {**info, "gflop": count_gflop(fns[name])}
+    machine = machine_info(smoke)
+    reply({"ready": True, "machine": machine, "cases": facts})
+    for line in inp:
+        try:
+            cmd = json.loads(line)
+            op = cmd["op"]
+            if op == "quit":
+                return 0
+            if op == "matmul":
+                reply(matmul_gflops(int(cmd.get("n", 2048)), int(cmd.get("repeats", 3))))
+            elif op == "run":
+                fn = fns[cmd["case"]]
+                times, splits = [], []
+                for _ in range(int(cmd.get("calls", 1))):
+                    t0 = time.perf_counter()
+                    part = fn()
+                    times.append(time.perf_counter() - t0)
+                    if isinstance(part, dict):
+                        splits.append(part)
+                reply({"times": times, "splits": splits})
+            else:
+                reply({"error": f"unknown op {op!r}; expected run, matmul or quit"})
+        except (KeyError, ValueError, TypeError) as e:
+            reply({"error": f"bad command {line.strip()!r}: {e!r}"})
+    return 0
+
+
 def parse_args() -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--smoke", action="store_true",
@@ -532,6 +592,9 @@ def parse_args() -> argparse.Namespace:
                    "seq-first models do not take it)")
     p.add_argument("--no-flops", action="store_true", help="skip the FLOP count in the warm-up")
     p.add_argument("--out", default=None, help="also write the JSON to this file")
+    p.add_argument("--serve", action="store_true",
+                   help="build the cases, then time them on request (one JSON command per "
+                   "stdin line; used by benchmarks/versus_torch.py)")
     return p.parse_args()
 
 
@@ -566,22 +629,16 @@ def main() -> int:
     s = SMOKE if args.smoke else PAPER
     repeats = 1 if args.smoke else args.repeats
     flops = not args.no_flops
+    if args.serve:
+        return serve(names, s, sys.stdin, sys.stdout, smoke=args.smoke)
     machine = machine_info(args.smoke)
-
-    gen_models = None
+    gen_models: list = []
     cases = []
     for name in names:
-        if name.startswith("vq_step"):
-            r = vq_case(s, name.endswith("kcb_on"), repeats, flops)
-        elif name in ("mask_step_b64", "res_step_b64"):
-            r = transformer_case(s, name.split("_")[0], repeats, flops)
-        else:
-            if gen_models is None:
-                gen_models = (TokenTransformer(s, "mask").eval(),
-                              TokenTransformer(s, "res").eval(), RVQVAE(s, kcb=True).eval())
-            batch = 1 if name == "generate_b1_196" else s.gen_batch
-            r = generate_case(s, gen_models, batch, repeats, flops)
-        r = {"case": name, **r}
+        fn, facts = case_fn(name, s, gen_models)
+        r = run_timed(fn, repeats, flops)
+        r = {"case": name, **r, **facts}
+        r["samples_per_s"] = facts["batch"] / r["median_s"]
         if "gflops" in r:
             r["fraction_of_matmul"] = r["gflops"] / machine["matmul_f32"]["gflops"]
         if not args.smoke and name in OFFICIAL_S:

@@ -4,7 +4,12 @@ on / off.
 Per case: compile time, steady-state step time (median over `--repeats`, state donated and fed
 back as in training), samples/s, achieved GFLOP/s from XLA's cost analysis of the compiled step
 next to the float32 matmul GFLOP/s measured in the same run, and XLA's static memory analysis
-(arguments + temporaries + outputs - donated aliases = the step's peak device memory).
+(arguments + temporaries + outputs - donated aliases = the step's peak device memory). With
+`--torch-reference`, also the speed-up against that run and the throughput counted with its
+FLOPs (`reference_gflops`, `reference_fraction_of_matmul`: the official computation's
+multiply-adds per second, the way issue 5 counts the official step's ~62 GFLOP/s). The
+PyTorch re-creation's step has no TCC loss: with `--tcc on` our step does that extra work.
+Under a varying load, `benchmarks/versus_torch.py` times both alternately instead.
 
 Reference (issue 5): the official PyTorch step at batch 32 takes a median 1.75 s without KCB and
 6.66 s with it on the project machines (~62 GFLOP/s, ~75% of their ~83 GFLOP/s matmul peak).
@@ -14,11 +19,13 @@ Reference (issue 5): the official PyTorch step at batch 32 takes a median 1.75 s
 
 from __future__ import annotations
 
+import functools
 import itertools
 import json
 import statistics
 import sys
 import time
+from collections.abc import Callable
 
 import _common
 import jax
@@ -64,9 +71,10 @@ def _flops(compiled) -> float | None:
     return float(cost["flops"])
 
 
-def run_case(config: Config, repeats: int) -> dict:
-    import functools
-
+def build_case(config: Config) -> tuple[Callable[[], dict], dict]:
+    """The compiled, donated training step of `config` as a no-argument call (the state is fed
+    back inside, as in training; each call blocks and returns the step's metrics), and its
+    static facts: parameters, compile time, XLA's FLOP count and memory analysis."""
     model = build_model(config)
     model_def, state = init_state(model, config)
     n_params = count_params(state.params)
@@ -76,20 +84,6 @@ def run_case(config: Config, repeats: int) -> dict:
     t0 = time.perf_counter()
     compiled = step.lower(state, batch).compile()
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    state, metrics = compiled(state, batch)
-    _common.block(metrics)
-    first_s = time.perf_counter() - t0
-    for _ in range(_common.SETTLE_CALLS):
-        state, metrics = compiled(state, batch)
-        _common.block((state.step, metrics))
-    times = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        state, metrics = compiled(state, batch)
-        _common.block((state.step, metrics))
-        times.append(time.perf_counter() - t0)
-    median = statistics.median(times)
     flops = _flops(compiled)
     mem = _common.memory_analysis(compiled)
     try:
@@ -100,17 +94,40 @@ def run_case(config: Config, repeats: int) -> dict:
     if mem:
         peak = mem.get("argument_bytes", 0) + mem.get("temp_bytes", 0) + \
             mem.get("output_bytes", 0) - alias
+    holder = {"state": state}
+
+    def call() -> dict:
+        holder["state"], metrics = compiled(holder["state"], batch)
+        _common.block((holder["state"].step, metrics))
+        return metrics
+
     b = config.vq_train.batch_size
+    info = {"batch": b, "window": config.data.window_size, "kcb": config.vq.use_kcb,
+            "tcc": config.vq_train.tcc_weight > 0, "params": n_params, "compile_s": compile_s,
+            "flops_per_step": flops, "peak_bytes": peak,
+            "peak_gib": None if peak is None else peak / GIB, "alias_bytes": alias, **mem}
+    return call, info
+
+
+def run_case(config: Config, repeats: int) -> dict:
+    call, info = build_case(config)
+    t0 = time.perf_counter()
+    metrics = call()
+    first_s = time.perf_counter() - t0
+    for _ in range(_common.SETTLE_CALLS):
+        call()
+    times = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        metrics = call()
+        times.append(time.perf_counter() - t0)
+    median = statistics.median(times)
+    flops = info["flops_per_step"]
     return {
-        "batch": b, "window": config.data.window_size, "kcb": config.vq.use_kcb,
-        "tcc": config.vq_train.tcc_weight > 0, "params": n_params,
-        "compile_s": compile_s, "first_call_s": first_s, "median_s": median,
+        **info, "first_call_s": first_s, "median_s": median,
         "min_s": min(times), "max_s": max(times), "repeats": len(times),
-        "samples_per_s": b / median,
-        "flops_per_step": flops,
+        "samples_per_s": info["batch"] / median,
         "gflops": None if flops is None else flops / median / 1e9,
-        "peak_bytes": peak, "peak_gib": None if peak is None else peak / GIB,
-        "alias_bytes": alias, **mem,
         "loss": float(metrics["loss"]),
     }
 
@@ -142,15 +159,19 @@ def main() -> None:
         print(json.dumps(case), file=sys.stderr, flush=True)  # progress, one line per case
     reference = {"official_pytorch_batch32_median_s": {"kcb_off": 1.75, "kcb_on": 6.66},
                  "official_gflops": 62.0, "official_matmul_gflops": 83.0}
-    torch_times = _common.torch_reference_times(args.torch_reference)
+    torch_cases = _common.torch_reference_cases(args.torch_reference)
     for c in cases:
         if c["batch"] == 32 and not args.smoke:
             which = "kcb_on" if c["kcb"] else "kcb_off"
             c["speedup_vs_official"] = reference["official_pytorch_batch32_median_s"][which] \
                 / c["median_s"]
-            if f"vq_step_b32_{which}" in torch_times:
-                c["torch_reference_s"] = torch_times[f"vq_step_b32_{which}"]
+            ref = torch_cases.get(f"vq_step_b32_{which}")
+            if ref is not None:
+                c["torch_reference_s"] = float(ref["median_s"])
                 c["speedup_vs_torch_reference"] = c["torch_reference_s"] / c["median_s"]
+                if "gflop" in ref:
+                    c.update(_common.reference_utilisation(float(ref["gflop"]), c["median_s"],
+                                                           peak))
     _common.emit("vq_step", args, cases, extra={"reference": reference,
                                                 "max_rss_bytes": _common.max_rss_bytes()},
                  machine=machine)

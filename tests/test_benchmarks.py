@@ -1,0 +1,62 @@
+"""The benchmarks' pure bookkeeping: the interleaved comparison's statistics, the reference count.
+
+The benchmarks themselves run in CI with `--smoke` (`./run.sh test`); here only the arithmetic
+that turns timings into the reported ratios is checked, on made-up rounds.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture
+def bench(monkeypatch):
+    """`bench(name)` imports benchmarks/NAME.py (glibc's malloc left as it is in this process)."""
+    monkeypatch.setenv("TCAT2M_JAX_MALLOC", "system")
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    return importlib.import_module
+
+
+ROUNDS = [  # two rounds of three calls per side
+    {"torch_s": [2.4, 2.0, 2.2], "ours_s": [1.2, 1.0, 1.1], "torch_matmul": 100.0,
+     "ours_matmul": 200.0, "torch_splits": [{"base_s": 1.0}, {"base_s": 2.0}]},
+    {"torch_s": [3.0, 3.0, 3.3], "ours_s": [1.0, 1.5, 1.0], "torch_matmul": 50.0,
+     "ours_matmul": 100.0, "torch_splits": []},
+]
+
+
+def test_versus_torch_summary_takes_per_round_ratios_and_same_round_matmul(bench):
+    versus = bench("versus_torch")
+    out = versus.summarise("vq_step_b32_kcb_off", ROUNDS, {"batch": 32, "gflop": 44.0},
+                           {"gflop": 66.0, "batch": 32})
+    assert out["speedup_per_round"] == pytest.approx([2.2 / 1.1, 3.0 / 1.0])
+    assert out["speedup_median"] == pytest.approx((2.0 + 3.0) / 2)
+    assert out["speedup_of_minima"] == pytest.approx(2.0 / 1.0)
+    assert out["ours_median_s"] == pytest.approx(1.05)  # over all six calls
+    assert out["torch_min_s"] == 2.0
+    # Each round's share uses that round's own matmul: ours 44/1.1/200 and 44/1.0/100.
+    assert out["ours_fraction_of_matmul"] == pytest.approx((0.2 + 0.44) / 2)
+    assert out["torch_fraction_of_matmul"] == pytest.approx((66 / 2.2 / 100 + 66 / 3 / 50) / 2)
+    # The reference count (torch's FLOPs) over our time and our matmul.
+    assert out["reference_fraction_of_matmul"] == pytest.approx((0.3 + 0.66) / 2)
+    assert out["torch_split_median_s"] == {"base_s": 1.5}
+    assert "gflop" not in out and out["ours_gflop"] == 44.0
+
+
+def test_versus_torch_summary_without_torch_reports_our_side_only(bench):
+    versus = bench("versus_torch")
+    out = versus.summarise("generate_b1_196", ROUNDS, {"batch": 1, "gflop": None}, None)
+    assert out["ours_min_s"] == 1.0 and out["ours_fraction_of_matmul"] is None
+    assert not any(k.startswith(("torch", "speedup", "reference")) for k in out)
+
+
+def test_reference_utilisation_counts_the_reference_flops_over_our_time(bench):
+    common = bench("_common")
+    out = common.reference_utilisation(108.0, 0.72, 175.0)
+    assert out["reference_gflops"] == pytest.approx(150.0)
+    assert out["reference_fraction_of_matmul"] == pytest.approx(150.0 / 175.0)
