@@ -410,7 +410,11 @@ def adamw(model, weight_decay: float):
 def run_timed(fn: Callable[[], Any], repeats: int, count_flops: bool) -> dict[str, Any]:
     """One warm-up call (which also counts FLOPs), then `repeats` timed calls."""
     t0 = time.perf_counter()
-    flops = count_gflop(fn) if count_flops else (fn(), None)[1]
+    flops = None
+    if count_flops:
+        flops = count_gflop(fn)
+    else:
+        fn()
     warmup = time.perf_counter() - t0
     times, parts = [], []
     for _ in range(max(1, repeats)):
