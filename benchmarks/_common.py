@@ -55,6 +55,17 @@ def block(tree: Any) -> Any:
 SETTLE_CALLS = 1
 
 
+def time_calls(call: Callable[[], Any], calls: int) -> tuple[list[float], Any]:
+    """Wall seconds of each of `calls` calls of `call`, which must block on its own results,
+    and what the last call returned (None after no call)."""
+    times, out = [], None
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        out = call()
+        times.append(time.perf_counter() - t0)
+    return times, out
+
+
 def time_compiled(fn: Callable, *args: Any, repeats: int = 5) -> dict[str, float]:
     """Compile `jax.jit(fn)` for `args`, then time steady-state calls.
 
@@ -66,16 +77,10 @@ def time_compiled(fn: Callable, *args: Any, repeats: int = 5) -> dict[str, float
     t0 = time.perf_counter()
     compiled = jitted.lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    block(compiled(*args))
-    first_call_s = time.perf_counter() - t0
-    for _ in range(SETTLE_CALLS):
-        block(compiled(*args))
-    times = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        block(compiled(*args))
-        times.append(time.perf_counter() - t0)
+    call = lambda: block(compiled(*args))  # noqa: E731
+    (first_call_s,), _ = time_calls(call, 1)
+    time_calls(call, SETTLE_CALLS)
+    times, _ = time_calls(call, max(1, repeats))
     result = {
         "compile_s": compile_s,
         "first_call_s": first_call_s,
@@ -109,16 +114,32 @@ def max_rss_bytes() -> int:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
+class Matmul:
+    """One square [n, n] x [n, n] matmul on the default device, compiled and warmed up once;
+    `gflops(repeats)` times it again whenever asked (interleaved benchmarks re-measure the
+    machine every round)."""
+
+    def __init__(self, n: int = 2048, dtype=jnp.float32):
+        key = jax.random.key(0)
+        a = jax.random.normal(key, (n, n), dtype)
+        b = jax.random.normal(jax.random.fold_in(key, 1), (n, n), dtype)
+        compiled = jax.jit(jnp.matmul).lower(a, b).compile()
+        self.n = n
+        self.call = lambda: compiled(a, b).block_until_ready()
+        time_calls(self.call, 1 + SETTLE_CALLS)
+
+    def gflops(self, repeats: int = 5) -> dict[str, float]:
+        """{"n", "median_s", "gflops" (at the median), "best_gflops" (at the fastest call)}."""
+        times, _ = time_calls(self.call, max(1, repeats))
+        flops = 2.0 * self.n**3
+        median = statistics.median(times)
+        return {"n": self.n, "median_s": median, "gflops": flops / median / 1e9,
+                "best_gflops": flops / min(times) / 1e9}
+
+
 def matmul_gflops(n: int = 2048, repeats: int = 5, dtype=jnp.float32) -> dict[str, float]:
     """Float32 throughput of one large square matmul on the default device, GFLOP/s."""
-    key = jax.random.key(0)
-    a = jax.random.normal(key, (n, n), dtype)
-    b = jax.random.normal(jax.random.fold_in(key, 1), (n, n), dtype)
-    timing = time_compiled(jnp.matmul, a, b, repeats=repeats)
-    flops = 2.0 * n**3
-    return {"n": n, "median_s": timing["median_s"],
-            "gflops": flops / timing["median_s"] / 1e9,
-            "best_gflops": flops / timing["min_s"] / 1e9}
+    return Matmul(n, dtype).gflops(repeats)
 
 
 def machine_info(smoke: bool) -> dict[str, Any]:

@@ -17,7 +17,6 @@ machine's matmul GFLOP/s measured in this run is in `machine`.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import _common
@@ -62,16 +61,11 @@ def generate_fn(pipe, frames, *, bucket=True) -> Callable[[int], None]:
 
 def time_generate(pipe, frames, *, repeats, bucket=True):
     call = generate_fn(pipe, frames, bucket=bucket)
-    t0 = time.perf_counter()
-    call(0)
-    first = time.perf_counter() - t0
-    for r in range(_common.SETTLE_CALLS):
-        call(100 + r)
-    times = []
-    for r in range(repeats):
-        t0 = time.perf_counter()
-        call(r + 1)
-        times.append(time.perf_counter() - t0)
+    (first,), _ = _common.time_calls(lambda: call(0), 1)
+    settle = iter(range(100, 100 + _common.SETTLE_CALLS))
+    _common.time_calls(lambda: call(next(settle)), _common.SETTLE_CALLS)
+    seeds = iter(range(1, repeats + 1))
+    times, _ = _common.time_calls(lambda: call(next(seeds)), repeats)
     med = float(np.median(times))
     return {"first_call_s": first, "compile_s_est": max(0.0, first - med), "median_s": med,
             "min_s": float(np.min(times)), "samples_per_s": len(frames) / med,
@@ -105,16 +99,9 @@ def train_step_fn(config, stage, batch_size) -> tuple[Callable[[], None], float]
 
 def time_train_step(config, stage, batch_size, *, repeats):
     call, flops = train_step_fn(config, stage, batch_size)
-    t0 = time.perf_counter()
-    call()
-    first = time.perf_counter() - t0
-    for _ in range(_common.SETTLE_CALLS):
-        call()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t0)
+    (first,), _ = _common.time_calls(call, 1)
+    _common.time_calls(call, _common.SETTLE_CALLS)
+    times, _ = _common.time_calls(call, repeats)
     med = float(np.median(times))
     return {"first_call_s": first, "median_s": med, "min_s": float(np.min(times)),
             "gflop": flops / 1e9, "gflops": flops / med / 1e9 if flops else None,

@@ -29,14 +29,11 @@ import json
 import statistics
 import subprocess
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import _common
 import generate
-import jax
-import jax.numpy as jnp
 import vq_step
 
 from tcat2m_jax.config import load_config
@@ -94,26 +91,6 @@ def has_torch(python: str) -> bool:
     return subprocess.run([python, "-c", "import torch"], capture_output=True).returncode == 0
 
 
-class JaxMatmul:
-    """Float32 [n, n] x [n, n], compiled once, timed on request."""
-
-    def __init__(self, n: int):
-        key = jax.random.key(0)
-        self.n = n
-        self.a = jax.random.normal(key, (n, n), jnp.float32)
-        self.b = jax.random.normal(jax.random.fold_in(key, 1), (n, n), jnp.float32)
-        self.fn = jax.jit(jnp.matmul).lower(self.a, self.b).compile()
-        self.fn(self.a, self.b).block_until_ready()
-
-    def gflops(self, repeats: int) -> float:
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            self.fn(self.a, self.b).block_until_ready()
-            times.append(time.perf_counter() - t0)
-        return 2.0 * self.n**3 / statistics.median(times) / 1e9
-
-
 def build_ours(name: str, smoke: bool, pipe_cache: dict) -> tuple[Callable[[], None], dict]:
     """Our call for case `name` (warmed up: compiled and run twice) and its facts."""
     if name.startswith("vq_step"):
@@ -136,18 +113,8 @@ def build_ours(name: str, smoke: bool, pipe_cache: dict) -> tuple[Callable[[], N
         seeds = iter(range(1, 1 << 30))
         call, flops = (lambda: gen(next(seeds))), None
         info = {"batch": batch, "frames": frames}
-    for _ in range(1 + _common.SETTLE_CALLS):
-        call()
+    _common.time_calls(call, 1 + _common.SETTLE_CALLS)  # compile, then settle
     return call, {**info, "gflop": None if not flops else flops / 1e9}
-
-
-def _timed(call: Callable[[], None], calls: int) -> list[float]:
-    times = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t0)
-    return times
 
 
 def _fraction(gflop, median_s, matmul) -> float | None:
@@ -200,6 +167,11 @@ def main() -> int:
     if unknown:
         print(f"error: --cases: unknown {unknown}; choose from {list(CASES)}", file=sys.stderr)
         return 2
+    if args.torch_reference:
+        print("error: --torch-reference: versus_torch.py runs the PyTorch side itself (give "
+              "--torch-python); a saved reference JSON is for vq_step.py / generate.py",
+              file=sys.stderr)
+        return 2
     if args.rounds < 1 or args.calls < 1:
         print(f"error: --rounds and --calls: expected >= 1, got {args.rounds}, {args.calls}",
               file=sys.stderr)
@@ -218,7 +190,7 @@ def main() -> int:
               file=sys.stderr)
         return 2
     try:
-        matmul = JaxMatmul(n_matmul)
+        matmul = _common.Matmul(n_matmul)
         pipe_cache: dict = {}
         ours = {name: build_ours(name, args.smoke, pipe_cache) for name in names}
         history: dict[str, list[dict]] = {name: [] for name in names}
@@ -229,8 +201,8 @@ def main() -> int:
                 sides = ["torch", "ours"] if r % 2 == 0 else ["ours", "torch"]
                 for side in sides:
                     if side == "ours":
-                        rec["ours_matmul"] = matmul.gflops(matmul_repeats)
-                        rec["ours_s"] = _timed(call, calls)
+                        rec["ours_matmul"] = matmul.gflops(matmul_repeats)["gflops"]
+                        rec["ours_s"], _ = _common.time_calls(call, calls)
                     elif server is not None:
                         rec["torch_matmul"] = server.ask(op="matmul", n=n_matmul,
                                                          repeats=matmul_repeats)["gflops"]

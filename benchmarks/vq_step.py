@@ -111,16 +111,9 @@ def build_case(config: Config) -> tuple[Callable[[], dict], dict]:
 
 def run_case(config: Config, repeats: int) -> dict:
     call, info = build_case(config)
-    t0 = time.perf_counter()
-    metrics = call()
-    first_s = time.perf_counter() - t0
-    for _ in range(_common.SETTLE_CALLS):
-        call()
-    times = []
-    for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
-        metrics = call()
-        times.append(time.perf_counter() - t0)
+    (first_s,), _ = _common.time_calls(call, 1)
+    _common.time_calls(call, _common.SETTLE_CALLS)
+    times, metrics = _common.time_calls(call, max(1, repeats))
     median = statistics.median(times)
     flops = info["flops_per_step"]
     return {

@@ -7,6 +7,11 @@ that turns timings into the reported ratios is checked, on made-up rounds.
 from __future__ import annotations
 
 import importlib
+import importlib.util
+import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -60,3 +65,24 @@ def test_reference_utilisation_counts_the_reference_flops_over_our_time(bench):
     out = common.reference_utilisation(108.0, 0.72, 175.0)
     assert out["reference_gflops"] == pytest.approx(150.0)
     assert out["reference_fraction_of_matmul"] == pytest.approx(150.0 / 175.0)
+
+
+def _versus(*args: str) -> subprocess.CompletedProcess:
+    """benchmarks/versus_torch.py ARGS in a child process (exits before building anything)."""
+    return subprocess.run([sys.executable, str(BENCHMARKS / "versus_torch.py"), *args],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "TCAT2M_JAX_MALLOC": "system"})
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--cases", "vq_step_b32_kcb_off,bogus"], r"--cases: unknown \['bogus'\]"),
+    (["--rounds", "0"], r"--rounds and --calls: expected >= 1, got 0, 3"),
+    (["--torch-reference", "t.json"], r"--torch-reference: versus_torch.py runs the PyTorch"),
+    (["--torch-python", sys.executable], r"--torch-python .*: torch is not importable there"),
+])
+def test_versus_torch_rejects_bad_arguments_with_a_clear_message(args, message):
+    if "--torch-python" in args and importlib.util.find_spec("torch") is not None:
+        pytest.skip("torch is importable here: the run would start, not fail")
+    proc = _versus(*args)
+    assert proc.returncode == 2
+    assert re.search(message, proc.stderr), proc.stderr
