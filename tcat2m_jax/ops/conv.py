@@ -27,6 +27,14 @@ Why (measured here, 2 cores, float32):
   a 2-core Zen 3), and its input gradient reads the kernel transposed in the dot. Same step,
   both forms compiled in one process and timed alternately (Zen 3, matmul ~175 GFLOP/s):
   without KCB 0.7168 -> 0.7078 s and 0.7195 -> 0.7104 s.
+- A dilated stride-1 convolution (the residual blocks' dilation-3 and -9 convs) is a sum of
+  one dense map per tap (`ops.linear.linear`), each over only the frames where that tap reads
+  x rather than the zero padding. XLA's convolution multiplies the padding too: 12.5% of its
+  multiply-adds at 16 frames with dilation 3, 37.5% at 16 frames with dilation 9 (19% at 32).
+  Forward + backward alone (batch 32, 512 channels, Zen 3): 16 frames, dilation 9: 19.2-20.2
+  -> 12.5-12.8 ms; 32 frames, dilation 9: 33.9-38.7 -> 29.8-31.9 ms; dilation 3: 2-13%
+  less. Without dilation the padding is 1-4% of the work and the two forms were equal, so
+  those keep XLA's convolution.
 A/B of the whole tokenizer step (batch 32, paper config, git worktree of the previous commit
 against this one, run alternately): without KCB 1.493/1.488/1.488 -> 1.475/1.471/1.477 s, with
 KCB 5.788/5.632 -> 5.764/5.593 s.
@@ -55,6 +63,25 @@ def _xla_conv(x, kernel, stride, padding, dilation):
 def _kernel_grad(x, g, kernel, stride, padding, dilation):
     """XLA's kernel gradient of `_xla_conv` (activations transposed, no kernel flip)."""
     return jax.vjp(lambda k: _xla_conv(x, k, stride, padding, dilation), kernel)[1](g)[0]
+
+
+def _conv_taps(x, kernel, padding, dilation):
+    """Stride-1 conv as one dense map per tap, over the output frames where the tap reads x.
+
+    Output frame u reads x[u + k d - lo] through tap k; the frames where that index falls in
+    the padding get nothing from tap k (zeros), so they are left out of its map.
+    """
+    b, t, _ = x.shape
+    lo, hi = padding
+    t_out = t + lo + hi - (kernel.shape[0] - 1) * dilation
+    y = jnp.zeros((b, t_out, kernel.shape[2]), x.dtype)  # frames no tap reaches stay zero
+    for k in range(kernel.shape[0]):
+        shift = k * dilation - lo
+        first, stop = max(0, -shift), min(t_out, t - shift)  # output frames [first, stop)
+        if stop > first:
+            part = linear(x[:, first + shift:stop + shift], kernel[k], None)
+            y = y + jnp.pad(part, ((0, 0), (first, t_out - stop), (0, 0)))
+    return y
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2, 3))
@@ -128,7 +155,9 @@ def conv1d(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
                          f"the kernel's span {(kernel.shape[0] - 1) * dilation + 1}")
     if kernel.shape[0] == 1 and stride == 1 and (lo, hi) == (0, 0):
         return linear(x, kernel[0], bias)  # a 1x1 conv maps channels (dilation is moot)
-    if stride == 1:
+    if stride == 1 and dilation > 1:
+        y = _conv_taps(x, kernel, (lo, hi), dilation)
+    elif stride == 1:
         y = _conv_unit_stride(x, kernel, (lo, hi), dilation)
     elif dilation == 1 and lo == hi and kernel.shape[0] % stride == 0:
         y = _conv_blocked(x, kernel, stride, lo)

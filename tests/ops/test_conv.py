@@ -26,7 +26,10 @@ def _inputs(key, t, k, dtype=jnp.float64):
 # (frames, kernel, stride, padding, dilation): unit-stride 'same' / dilated / asymmetric /
 # unpadded convs, the blocked strided path (K a multiple of the stride, odd and even lengths),
 # and strided cases that fall back to XLA's conv (K not a multiple, dilation, asymmetric pad).
+# Dilated ones run per tap: (8, 3, 1, (9, 9), 9) has its side taps wholly in the padding, and
+# in (1, 3, 1, (7, 3), 5) every tap of the one output frame reads padding (bias only).
 CASES = [(9, 3, 1, (1, 1), 1), (9, 3, 1, (3, 3), 3), (12, 3, 1, (9, 9), 9), (8, 1, 1, (0, 0), 1),
+         (8, 3, 1, (9, 9), 9), (1, 3, 1, (7, 3), 5), (16, 3, 1, (9, 9), 9), (6, 2, 1, (0, 3), 3),
          (8, 2, 1, (1, 0), 1), (8, 2, 1, (0, 1), 1), (10, 3, 1, (2, 0), 2), (7, 4, 1, (0, 0), 1),
          (16, 4, 2, (1, 1), 1), (15, 4, 2, (1, 1), 1), (9, 6, 3, (1, 1), 1), (12, 2, 2, (0, 0), 1),
          (11, 3, 2, (1, 1), 1), (12, 3, 2, (2, 2), 2), (12, 4, 2, (2, 1), 1)]
