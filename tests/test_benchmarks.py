@@ -86,3 +86,30 @@ def test_versus_torch_rejects_bad_arguments_with_a_clear_message(args, message):
     proc = _versus(*args)
     assert proc.returncode == 2
     assert re.search(message, proc.stderr), proc.stderr
+
+
+def test_conv_floor_reads_every_convolution_of_the_model_and_restores_the_ops(bench):
+    floor = bench("conv_floor")
+    from flax import nnx
+
+    import tcat2m_jax.nn.conv as nn_conv
+    from tcat2m_jax.config import load_config
+    from tcat2m_jax.nn.conv import Conv1d, UpBlock
+    from tcat2m_jax.train.vq_state import build_model
+
+    saved = nn_conv.conv1d_op, nn_conv.upsample_conv
+    config = load_config("humanml3d").replace(vq_train={"batch_size": 2})
+    layers = floor.model_layers(config)
+    assert (nn_conv.conv1d_op, nn_conv.upsample_conv) == saved
+    model = build_model(config)
+    convs = [m for part in (model.encoder, model.decoder)
+             for _, m in nnx.iter_modules(part) if isinstance(m, Conv1d)]
+    ups = [m for _, m in nnx.iter_modules(model.decoder) if isinstance(m, UpBlock)]
+    assert len(layers) == len(convs)  # each Conv1d once; an UpBlock's conv via upsample_conv
+    assert sum(name == "upsample_conv" for name, *_ in layers) == len(ups) == 2
+    first, last = layers[0], layers[-1]
+    assert first[1] == (2, 64, 263) and first[2] == (3, 263, 512)  # encoder's input conv
+    assert last[2] == (3, 512, 263) and last[1] == (2, 64, 512)  # decoder's output conv
+    dilations = sorted(dict(kw)["dilation"] for name, _, k, kw in layers
+                       if name == "conv1d" and k[0] == 3 and dict(kw)["dilation"] > 1)
+    assert dilations == [3, 3, 3, 3, 9, 9, 9, 9]  # 4 Resnet1D stacks of dilations 9, 3, 1
