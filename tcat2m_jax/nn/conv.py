@@ -40,7 +40,8 @@ def _torch_uniform(fan_in: int):
 class Conv1d(nnx.Conv):
     """`nnx.Conv` (same parameters and names) computed by `ops.conv.conv1d` on [B, T, C].
 
-    Only the backward pass differs (no kernel flip, blocked strided convs; see ops/conv.py).
+    Only how it is computed differs (no kernel flip in the backward pass, blocked strided convs,
+    dilated convs per tap; see ops/conv.py).
     Inputs or settings outside that op (other ranks, string padding, groups, masks, input
     dilation) fall back to `nnx.Conv`.
     """

@@ -1,11 +1,12 @@
-"""1D convolution whose gradients avoid XLA:CPU's slow kernel flip. Pure.
+"""1D convolution computed the way XLA:CPU runs fastest: no kernel flip in the gradients, no
+multiply-adds on the padding of dilated convolutions. Pure.
 
     conv1d(x [B, T, I], kernel [K, I, O], bias [O] | None, *, stride=1, padding=(lo, hi),
            dilation=1) -> [B, T', O]       T' = (T + lo + hi - (K - 1) dilation - 1) // stride + 1
 
 Same values and gradients as `lax.conv_general_dilated(x, kernel, (stride,), [padding],
-rhs_dilation=(dilation,))` (+ bias) on channels-last arrays, up to float rounding; only how the
-backward pass is computed differs. Reverse-mode only (`jax.custom_vjp`).
+rhs_dilation=(dilation,))` (+ bias) on channels-last arrays, up to float rounding; only how they
+are computed differs. Reverse-mode only (`jax.custom_vjp`).
 
 Why (measured here, 2 cores, float32):
 - The input gradient of a convolution is a convolution with the kernel's taps reversed and its
