@@ -105,6 +105,9 @@ def main() -> None:
                        help="rounds; each measures the matmul, then times every layer once")
 
     args = _common.parse_args(__doc__.splitlines()[0], extra)
+    if args.torch_reference:
+        raise SystemExit("conv_floor.py: --torch-reference does not apply (it times our "
+                         "convolutions only; versus_torch.py compares whole steps)")
     if args.rounds < 1 or args.batch < 1:
         raise SystemExit(f"conv_floor.py: expected --rounds >= 1 and --batch >= 1, got "
                          f"--rounds {args.rounds} --batch {args.batch}")

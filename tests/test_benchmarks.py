@@ -113,3 +113,16 @@ def test_conv_floor_reads_every_convolution_of_the_model_and_restores_the_ops(be
     dilations = sorted(dict(kw)["dilation"] for name, _, k, kw in layers
                        if name == "conv1d" and k[0] == 3 and dict(kw)["dilation"] > 1)
     assert dilations == [3, 3, 3, 3, 9, 9, 9, 9]  # 4 Resnet1D stacks of dilations 9, 3, 1
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rounds", "0"], "expected --rounds >= 1 and --batch >= 1, got --rounds 0"),
+    (["--batch", "-1"], "expected --rounds >= 1 and --batch >= 1, got --rounds 7 --batch -1"),
+    (["--torch-reference", "t.json"], "--torch-reference does not apply"),
+])
+def test_conv_floor_rejects_bad_arguments_with_a_clear_message(args, message):
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "conv_floor.py"), *args],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "TCAT2M_JAX_MALLOC": "system"})
+    assert proc.returncode != 0
+    assert message in proc.stderr, proc.stderr
