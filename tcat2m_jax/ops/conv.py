@@ -61,9 +61,9 @@ def _xla_conv(x, kernel, stride, padding, dilation):
                                         dimension_numbers=_DIMS)
 
 
-def _kernel_grad(x, g, kernel, stride, padding, dilation):
-    """XLA's kernel gradient of `_xla_conv` (activations transposed, no kernel flip)."""
-    return jax.vjp(lambda k: _xla_conv(x, k, stride, padding, dilation), kernel)[1](g)[0]
+def _kernel_grad(x, g, kernel, stride, padding):
+    """XLA's kernel gradient of the undilated `_xla_conv` (activations transposed, no flip)."""
+    return jax.vjp(lambda k: _xla_conv(x, k, stride, padding, 1), kernel)[1](g)[0]
 
 
 def _conv_taps(x, kernel, padding, dilation):
@@ -85,26 +85,27 @@ def _conv_taps(x, kernel, padding, dilation):
     return y
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def _conv_unit_stride(x, kernel, padding, dilation):
-    return _xla_conv(x, kernel, 1, padding, dilation)
+@partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _conv_unit_stride(x, kernel, padding):
+    """Stride-1, undilated conv (dilated ones go through `_conv_taps`)."""
+    return _xla_conv(x, kernel, 1, padding, 1)
 
 
-def _unit_fwd(x, kernel, padding, dilation):
-    return _xla_conv(x, kernel, 1, padding, dilation), (x, kernel)
+def _unit_fwd(x, kernel, padding):
+    return _xla_conv(x, kernel, 1, padding, 1), (x, kernel)
 
 
-def _unit_bwd(padding, dilation, res, g):
-    """dx[t] = sum_k g[t + lo - k d] W_k^T, computed in reversed time with unreversed taps.
+def _unit_bwd(padding, res, g):
+    """dx[t] = sum_k g[t + lo - k] W_k^T, computed in reversed time with unreversed taps.
 
-    With r(a)[u] = a[len - 1 - u] and span = (K - 1) d: r(dx) = conv(r(g), W^T) padded
+    With r(a)[u] = a[len - 1 - u] and span = K - 1: r(dx) = conv(r(g), W^T) padded
     (span - hi, span - lo), so the kernel is only transposed, never flipped.
     """
     x, kernel = res
-    span = (kernel.shape[0] - 1) * dilation
+    span = kernel.shape[0] - 1
     flipped_pad = (span - padding[1], span - padding[0])
-    dx = _xla_conv(g[:, ::-1], jnp.swapaxes(kernel, 1, 2), 1, flipped_pad, dilation)[:, ::-1]
-    return dx, _kernel_grad(x, g, kernel, 1, padding, dilation)
+    dx = _xla_conv(g[:, ::-1], jnp.swapaxes(kernel, 1, 2), 1, flipped_pad, 1)[:, ::-1]
+    return dx, _kernel_grad(x, g, kernel, 1, padding)
 
 
 _conv_unit_stride.defvjp(_unit_fwd, _unit_bwd)
@@ -118,7 +119,7 @@ def _blocked(x, kernel, stride, padding):
     extra = -total % stride  # right zeros so that the blocks tile; no valid output reads them
     xb = jnp.pad(x, ((0, 0), (padding, padding + extra), (0, 0)))
     xb = xb.reshape(b, (total + extra) // stride, stride * c)  # block u = frames s u .. s u + s - 1
-    y = _conv_unit_stride(xb, kernel.reshape(k // stride, stride * c, o), (0, 0), 1)
+    y = _conv_unit_stride(xb, kernel.reshape(k // stride, stride * c, o), (0, 0))
     return y[:, :(total - k) // stride + 1]
 
 
@@ -134,7 +135,7 @@ def _blocked_fwd(x, kernel, stride, padding):
 def _blocked_bwd(stride, padding, res, g):
     x, kernel = res
     dx = jax.vjp(lambda v: _blocked(v, kernel, stride, padding), x)[1](g)[0]
-    return dx, _kernel_grad(x, g, kernel, stride, (padding, padding), 1)
+    return dx, _kernel_grad(x, g, kernel, stride, (padding, padding))
 
 
 _conv_blocked.defvjp(_blocked_fwd, _blocked_bwd)
@@ -159,7 +160,7 @@ def conv1d(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
     if stride == 1 and dilation > 1:
         y = _conv_taps(x, kernel, (lo, hi), dilation)
     elif stride == 1:
-        y = _conv_unit_stride(x, kernel, (lo, hi), dilation)
+        y = _conv_unit_stride(x, kernel, (lo, hi))
     elif dilation == 1 and lo == hi and kernel.shape[0] % stride == 0:
         y = _conv_blocked(x, kernel, stride, lo)
     else:
