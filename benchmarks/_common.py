@@ -93,6 +93,19 @@ def time_compiled(fn: Callable, *args: Any, repeats: int = 5) -> dict[str, float
     return result
 
 
+def compiled_flops(compiled: Any) -> float | None:
+    """XLA's FLOP count of a compiled program (None where the backend does not report it)."""
+    try:
+        cost = compiled.cost_analysis()
+    except Exception:  # noqa: BLE001 - not every backend reports it
+        return None
+    if isinstance(cost, list | tuple):
+        cost = cost[0] if cost else None
+    if not cost or "flops" not in cost:
+        return None
+    return float(cost["flops"])
+
+
 def memory_analysis(compiled: Any) -> dict[str, int]:
     """XLA's static buffer sizes for a compiled program (peak temporaries, arguments, outputs)."""
     try:

@@ -88,7 +88,7 @@ def layer_call(layer: Layer, seed: int) -> tuple[Callable[[], object], float]:
         return (y, *vjp(g))
 
     compiled = jax.jit(fwd_bwd).lower(x, kernel, bias, g).compile()
-    flops = vq_step._flops(compiled) or 0.0
+    flops = _common.compiled_flops(compiled) or 0.0
     return (lambda: _common.block(compiled(x, kernel, bias, g))), flops
 
 

@@ -86,8 +86,7 @@ def train_step_fn(config, stage, batch_size) -> tuple[Callable[[], None], float]
              "lengths": jnp.full((batch_size,), n, jnp.int32),
              "frames": jnp.full((batch_size,), 4 * n, jnp.int32),
              "cond": jnp.asarray(rng.normal(size=(batch_size, TEXT_DIM)), jnp.float32)}
-    cost = step.lower(state, batch).compile().cost_analysis()
-    flops = float(cost.get("flops", 0.0)) if isinstance(cost, dict) else 0.0
+    flops = _common.compiled_flops(step.lower(state, batch).compile()) or 0.0
     holder = {"state": state}
 
     def call() -> None:

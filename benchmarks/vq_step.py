@@ -59,18 +59,6 @@ def _batch(config: Config, seed: int = 0) -> dict[str, np.ndarray]:
             "cycles": np.concatenate([pairs, pairs[:, ::-1]]).astype(np.int32)}
 
 
-def _flops(compiled) -> float | None:
-    try:
-        cost = compiled.cost_analysis()
-    except Exception:  # noqa: BLE001 - not every backend reports it
-        return None
-    if isinstance(cost, list | tuple):
-        cost = cost[0] if cost else None
-    if not cost or "flops" not in cost:
-        return None
-    return float(cost["flops"])
-
-
 def build_case(config: Config) -> tuple[Callable[[], dict], dict]:
     """The compiled, donated training step of `config` as a no-argument call (the state is fed
     back inside, as in training; each call blocks and returns the step's metrics), and its
@@ -84,7 +72,7 @@ def build_case(config: Config) -> tuple[Callable[[], dict], dict]:
     t0 = time.perf_counter()
     compiled = step.lower(state, batch).compile()
     compile_s = time.perf_counter() - t0
-    flops = _flops(compiled)
+    flops = _common.compiled_flops(compiled)
     mem = _common.memory_analysis(compiled)
     try:
         alias = int(compiled.memory_analysis().alias_size_in_bytes)
