@@ -24,6 +24,26 @@ setup() {
   fi
 }
 
+# Every benchmark in --smoke mode, two at a time (compiling is mostly one core's work); a failing
+# one prints the end of its output, and the others still run.
+smoke_benchmarks() {
+  local logs
+  logs=$(mktemp -d)
+  export PY logs
+  if ! printf '%s\0' benchmarks/[!_]*.py | xargs -0 -n 1 -P 2 bash -c '
+      log="$logs/$(basename "$1").log"
+      echo "[run.sh] $1 --smoke" >&2
+      if ! "$PY" "$1" --smoke > "$log" 2>&1; then
+        echo "[run.sh] $1 --smoke failed; the end of its output:" >&2
+        tail -n 40 "$log" >&2
+        exit 1
+      fi' _; then
+    echo "[run.sh] benchmarks --smoke: some failed (above)" >&2
+    return 1
+  fi
+  echo "[run.sh] benchmarks --smoke: all ran" >&2
+}
+
 cmd="${1:-help}"
 shift || true
 case "$cmd" in
@@ -41,11 +61,7 @@ case "$cmd" in
     set -e
     if [ "$rc" -eq 5 ]; then echo "[run.sh] pytest collected no tests: failing" >&2; exit 1; fi
     if [ "$rc" -ne 0 ]; then exit "$rc"; fi
-    for bench in benchmarks/[!_]*.py; do
-      echo "[run.sh] $bench --smoke" >&2
-      "$PY" "$bench" --smoke > /dev/null
-    done
-    echo "[run.sh] benchmarks --smoke: all ran" >&2
+    smoke_benchmarks
     ;;
   tcat2m) setup; exec "$VENV/bin/tcat2m" "$@" ;;
   *) sed -n '2,6p' "$0"; exit 2 ;;
