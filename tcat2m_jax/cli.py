@@ -453,6 +453,19 @@ def cmd_render(args: argparse.Namespace) -> int:
 # parser
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    """A local web page and JSON API over a trained run (`tcat2m_jax/serve/`)."""
+    from tcat2m_jax.serve import Limits, serve
+
+    if not 0 <= args.port <= 65535:
+        raise CLIError(f"--port: expected a port in [0, 65535], got {args.port}")
+    checks.run_config(args.run)
+    serve(args.run, host=args.host, port=args.port, allow_remote=args.allow_remote,
+          warmup=not args.no_warmup, max_queue=args.queue_size,
+          limits=Limits(max_samples=args.max_samples))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tcat2m", description="TCA-T2M text-to-motion in JAX: data, training, generation."
@@ -632,6 +645,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_render)
 
+    p = sub.add_parser("serve", help="a local web page and JSON API: type a prompt, watch the "
+                                     "motion in 3D (docs/serve.md)")
+    p.add_argument("--run", type=Path, required=True, help="trained run directory")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (loopback)")
+    p.add_argument("--port", type=int, default=8000, help="port (0: any free one)")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="allow a --host other machines can reach (no authentication)")
+    p.add_argument("--queue-size", type=_positive_int("--queue-size"), default=16,
+                   help="requests waiting for the model before new ones get 503")
+    p.add_argument("--max-samples", type=_positive_int("--max-samples"), default=8,
+                   help="most motions one request may ask for")
+    p.add_argument("--no-warmup", action="store_true",
+                   help="start at once; each new length then compiles on its first request")
+    p.set_defaults(func=cmd_serve)
+
     for name, example in EXAMPLES.items():
         command = sub.choices[name]
         command.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -669,6 +697,7 @@ EXAMPLES = {
     "train-res": "tcat2m train-res --config tiny --data data/synth --workdir runs/x",
     "train-length": "tcat2m train-length --config tiny --data data/synth --workdir runs/x",
     "data": "tcat2m data synth --out data/synth --clips-per-category 24",
+    "serve": "tcat2m serve --run runs/demo/run --port 8000",
     "import-official": "tcat2m import-official checkpoints/ --dataset humanml3d "
                        "--clip ~/.cache/clip/ViT-B-32.pt --out runs/official-t2m",
 }

@@ -1,0 +1,278 @@
+"""Checks of what an HTTP client sends, before any of it reaches the model.
+
+Every function here is pure: bytes or decoded JSON in, a frozen request object out, or a
+`RequestError` carrying the HTTP status and a one-line message naming the field and what was
+expected. Nothing a client sends is ever used as a file path.
+
+Arrays travel in one of two encodings (`encode_array` / `decode_array`):
+- "base64" (the default of responses): `{"dtype": "float32", "shape": [T, F], "data": B64}`,
+  the little-endian float32 bytes; exact and fast to encode and decode in any language;
+- "lists": nested JSON lists of numbers (`[[...], ...]`), readable but ~20x slower to encode.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from tcat2m_jax.config import MAX_SEED, DataConfig, check_seed
+
+ENCODINGS = ("base64", "lists")
+MOTION_ID = re.compile(r"[0-9a-f]{16}")
+
+
+class RequestError(Exception):
+    """A request the server refuses: `status` (4xx, or 503 when busy) and a one-line message."""
+
+    def __init__(self, status: int, message: str, *, headers: dict[str, str] | None = None):
+        super().__init__(message)
+        self.status = status
+        self.message = message
+        self.headers = dict(headers or {})
+
+
+@dataclass(frozen=True, kw_only=True)
+class Limits:
+    """What one request may ask for (the defaults of `tcat2m serve`)."""
+
+    max_prompt_chars: int = 300
+    max_samples: int = 8
+    min_guidance: float = 0.0
+    max_guidance: float = 20.0
+    max_body_bytes: int = 16 * 1024 * 1024
+    max_edit_frames: int = 2000  # frames of a motion sent to /api/edit
+
+    def __post_init__(self):
+        for name in ("max_prompt_chars", "max_samples", "max_body_bytes", "max_edit_frames"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected >= 1, got {getattr(self, name)}")
+
+    def as_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenerateRequest:
+    prompt: str
+    length: int | None  # frames (a multiple of the unit length), None: estimated
+    seed: int | None  # None: the server picks one and returns it
+    guidance_scale: float | None  # None: the run's
+    num_samples: int
+    encoding: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class EditRequest:
+    prompt: str
+    start: int
+    end: int
+    seed: int | None
+    guidance_scale: float | None
+    encoding: str
+    features: np.ndarray | None  # [T, F] sent by the client, or
+    motion: tuple[str, int] | None  # (id, sample) of a motion this server generated
+
+
+def parse_json_body(body: bytes, content_type: str | None) -> dict:
+    """The JSON object of a request body; 415 for another content type, 400 for bad JSON."""
+    kind = (content_type or "").split(";")[0].strip().lower()
+    if kind != "application/json":
+        raise RequestError(415, f"Content-Type: expected application/json, got "
+                                f"{content_type or 'none'}")
+    try:
+        doc = json.loads(body.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise RequestError(400, "body: expected UTF-8 encoded JSON") from None
+    except json.JSONDecodeError as e:
+        raise RequestError(400, f"body: invalid JSON ({e})") from None
+    if not isinstance(doc, dict):
+        raise RequestError(400, f"body: expected a JSON object, got {type(doc).__name__}")
+    return doc
+
+
+def _only(doc: dict, allowed: tuple[str, ...]) -> None:
+    unknown = sorted(set(doc) - set(allowed))
+    if unknown:
+        raise RequestError(400, f"{unknown[0]}: unknown field (expected some of "
+                                f"{', '.join(allowed)})")
+
+
+def _prompt(doc: dict, limits: Limits) -> str:
+    if "prompt" not in doc:
+        raise RequestError(400, "prompt: required (a sentence describing the motion)")
+    prompt = doc["prompt"]
+    if not isinstance(prompt, str):
+        raise RequestError(400, f"prompt: expected a string, got {type(prompt).__name__}")
+    prompt = " ".join(prompt.split())
+    if not prompt:
+        raise RequestError(400, "prompt: expected a non-empty sentence")
+    if len(prompt) > limits.max_prompt_chars:
+        raise RequestError(400, f"prompt: {len(prompt)} characters, expected at most "
+                                f"{limits.max_prompt_chars}")
+    return prompt
+
+
+def _integer(doc: dict, name: str, default=None, *, lo: int | None = None,
+             hi: int | None = None) -> int | None:
+    value = doc.get(name, default)
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise RequestError(400, f"{name}: expected an integer, got {value!r}")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise RequestError(400, f"{name}: expected an integer in [{lo}, {hi}], got {value}")
+    return value
+
+
+def _seed(doc: dict) -> int | None:
+    if doc.get("seed") is None:
+        return None
+    try:
+        return check_seed(doc["seed"])
+    except ValueError as e:
+        raise RequestError(400, str(e)) from None
+
+
+def _guidance(doc: dict, limits: Limits) -> float | None:
+    value = doc.get("guidance_scale")
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise RequestError(400, f"guidance_scale: expected a number, got {value!r}")
+    if not limits.min_guidance <= value <= limits.max_guidance:
+        raise RequestError(400, f"guidance_scale: expected a number in [{limits.min_guidance:g}, "
+                                f"{limits.max_guidance:g}], got {value!r}")
+    return float(value)
+
+
+def _encoding(doc: dict) -> str:
+    value = doc.get("encoding", "base64")
+    if value not in ENCODINGS:
+        raise RequestError(400, f"encoding: expected one of {', '.join(ENCODINGS)}, "
+                                f"got {value!r}")
+    return value
+
+
+def check_generate(doc: dict, data: DataConfig, limits: Limits) -> GenerateRequest:
+    """`POST /api/generate`: {"prompt", "length" (frames or "estimate"; default "estimate"),
+    "seed", "guidance_scale", "num_samples" (1), "encoding" ("base64")}."""
+    _only(doc, ("prompt", "length", "seed", "guidance_scale", "num_samples", "encoding"))
+    prompt = _prompt(doc, limits)
+    length = doc.get("length", "estimate")
+    if length is None or length == "estimate":
+        frames = None
+    elif isinstance(length, bool) or not isinstance(length, int | float):
+        raise RequestError(400, f"length: expected a number of frames or \"estimate\", "
+                                f"got {length!r}")
+    else:
+        try:
+            frames = data.check_frames(length, name="length")
+        except ValueError as e:
+            raise RequestError(400, str(e)) from None
+    num_samples = _integer(doc, "num_samples", 1, lo=1, hi=limits.max_samples)
+    return GenerateRequest(prompt=prompt, length=frames, seed=_seed(doc),
+                           guidance_scale=_guidance(doc, limits), num_samples=num_samples,
+                           encoding=_encoding(doc))
+
+
+def check_edit(doc: dict, data: DataConfig, limits: Limits) -> EditRequest:
+    """`POST /api/edit`: {"prompt", "start", "end" (frames [start, end) to regenerate), and
+    either "features" (the [T, F] motion, an encoded array) or "motion": {"id", "sample"} (one
+    this server generated); "seed", "guidance_scale", "encoding" as for generate}."""
+    _only(doc, ("prompt", "start", "end", "features", "motion", "seed", "guidance_scale",
+                "encoding"))
+    prompt = _prompt(doc, limits)
+    for name in ("start", "end"):
+        if name not in doc:
+            raise RequestError(400, f"{name}: required (frames [start, end) are regenerated)")
+    start = _integer(doc, "start", lo=0, hi=limits.max_edit_frames)
+    end = _integer(doc, "end", lo=1, hi=limits.max_edit_frames)
+    if start >= end:
+        raise RequestError(400, f"start/end: expected start < end, got {start}, {end}")
+    if ("features" in doc) == ("motion" in doc):
+        raise RequestError(400, "features/motion: expected exactly one: the motion's features "
+                                "or {\"id\", \"sample\"} of a motion this server generated")
+    features = motion = None
+    if "features" in doc:
+        features = decode_array(doc["features"], "features")
+        if features.ndim != 2 or features.shape[1] != data.feature_dim:
+            raise RequestError(400, f"features: expected shape [T, {data.feature_dim}], got "
+                                    f"{list(features.shape)}")
+        if not data.min_motion_length <= len(features) <= limits.max_edit_frames:
+            raise RequestError(400, f"features: {len(features)} frames, expected "
+                                    f"[{data.min_motion_length}, {limits.max_edit_frames}]")
+        if end > len(features):
+            raise RequestError(400, f"end: {end} is past the motion's {len(features)} frames")
+    else:
+        motion = check_motion_ref(doc["motion"])
+    return EditRequest(prompt=prompt, start=start, end=end, seed=_seed(doc),
+                       guidance_scale=_guidance(doc, limits), encoding=_encoding(doc),
+                       features=features, motion=motion)
+
+
+def check_motion_ref(ref) -> tuple[str, int]:
+    """{"id": 16 hex digits, "sample": i} -> (id, i)."""
+    if not isinstance(ref, dict) or set(ref) - {"id", "sample"} or "id" not in ref:
+        raise RequestError(400, "motion: expected {\"id\": ID, \"sample\": INDEX} of a motion "
+                                "this server generated")
+    if not isinstance(ref["id"], str) or not MOTION_ID.fullmatch(ref["id"]):
+        raise RequestError(400, f"motion.id: expected 16 hex digits, got {ref['id']!r}")
+    sample = _integer(ref, "sample", 0, lo=0, hi=1023)
+    return ref["id"], sample
+
+
+def encode_array(array: np.ndarray, encoding: str):
+    """float32 `array` -> the JSON value of `encoding` (see the module docstring)."""
+    array = np.ascontiguousarray(array, dtype="<f4")
+    if encoding == "lists":
+        return array.astype(np.float64).round(6).tolist()
+    return {"dtype": "float32", "shape": list(array.shape),
+            "data": base64.b64encode(array.tobytes()).decode("ascii")}
+
+
+def decode_array(value, name: str) -> np.ndarray:
+    """The JSON value of an array in either encoding -> float32 array; 400 naming `name` when it
+    is neither, has the wrong size, or holds NaN/inf."""
+    if isinstance(value, dict):
+        if set(value) != {"dtype", "shape", "data"} or value["dtype"] != "float32":
+            raise RequestError(400, f"{name}: expected {{\"dtype\": \"float32\", \"shape\": "
+                                    f"[...], \"data\": BASE64}} or nested lists of numbers")
+        shape = value["shape"]
+        if not isinstance(shape, list) or not all(
+                isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape):
+            raise RequestError(400, f"{name}.shape: expected a list of sizes, got {shape!r}")
+        if not isinstance(value["data"], str):
+            raise RequestError(400, f"{name}.data: expected a base64 string")
+        try:
+            raw = base64.b64decode(value["data"], validate=True)
+        except (binascii.Error, ValueError):
+            raise RequestError(400, f"{name}.data: not valid base64") from None
+        if len(raw) != 4 * math.prod(shape):
+            raise RequestError(400, f"{name}.data: {len(raw)} bytes, expected "
+                                    f"{4 * math.prod(shape)} for float32 shape {shape}")
+        array = np.frombuffer(raw, "<f4").reshape(shape).astype(np.float32)
+    elif isinstance(value, list):
+        try:
+            array = np.asarray(value)
+        except (TypeError, ValueError):
+            array = None
+        if array is None or array.dtype.kind not in "iuf":
+            raise RequestError(400, f"{name}: expected nested lists of numbers of one shape")
+        array = array.astype(np.float32)
+    else:
+        raise RequestError(400, f"{name}: expected an encoded array, got "
+                                f"{type(value).__name__}")
+    if not np.all(np.isfinite(array)):
+        raise RequestError(400, f"{name}: contains NaN or inf")
+    return array
+
+
+__all__ = ["ENCODINGS", "MAX_SEED", "EditRequest", "GenerateRequest", "Limits", "RequestError",
+           "check_edit", "check_generate", "check_motion_ref", "decode_array", "encode_array",
+           "parse_json_body"]
