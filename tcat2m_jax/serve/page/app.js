@@ -60,6 +60,7 @@ const ground = new THREE.Mesh(new THREE.PlaneGeometry(60, 60),
 ground.rotation.x = -Math.PI / 2;
 scene.add(ground);
 const skeleton = new THREE.Group();
+skeleton.visible = false;  // until there is a motion
 scene.add(skeleton);
 Object.assign(window.tcat2m, { camera, renderer, controls });
 
@@ -154,6 +155,7 @@ function show(doc, sample) {
     links.appendChild(link);
   }
   pose(0);
+  skeleton.visible = true;
   state.playing = true;
   $("play").textContent = "Pause";
   document.body.dataset.state = "playing";
