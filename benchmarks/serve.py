@@ -11,9 +11,9 @@ Cases:
   throughput.
 
 The server runs in this process (the `tcat2m serve` code: `App`, `ModelWorker`, the handler
-threads), warmed up as `tcat2m serve` warms up. With `--run RUN` it serves that trained run;
-without, a run of random weights at the `--config` sizes (the paper's, `humanml3d`, by default;
-`tiny` under --smoke) with the offline MiniLM text encoder.
+threads); the one program the timed requests run is compiled before timing. With `--run RUN`
+it serves that trained run; without, a run of random weights at the `--config` sizes (the
+paper's, `humanml3d`, by default; `tiny` under --smoke) with the offline MiniLM text encoder.
 
     python benchmarks/serve.py --run runs/demo/run [--rounds 5] [--requests 50 --clients 8]
     python benchmarks/serve.py --smoke
@@ -21,6 +21,7 @@ without, a run of random weights at the `--config` sizes (the paper's, `humanml3
 
 from __future__ import annotations
 
+import base64
 import http.client
 import json
 import statistics
@@ -67,6 +68,13 @@ def random_pipeline(config_name: str):
                     res_model=models[1], text_encoder=encoder)
 
 
+def decode(array) -> np.ndarray:
+    """An array of the response as a client decodes it (docs/serve.md): either encoding."""
+    if isinstance(array, list):
+        return np.asarray(array, np.float32)
+    return np.frombuffer(base64.b64decode(array["data"]), "<f4").reshape(array["shape"])
+
+
 class Client:
     """One keep-alive HTTP connection; `generate(body)` -> (status, doc, arrays decoded)."""
 
@@ -74,16 +82,13 @@ class Client:
         self.conn = http.client.HTTPConnection("127.0.0.1", port, timeout=600)
 
     def generate(self, body: dict):
-        from tcat2m_jax.serve.validation import decode_array
-
         self.conn.request("POST", "/api/generate", json.dumps(body),
                           {"Content-Type": "application/json"})
         response = self.conn.getresponse()
         doc = json.loads(response.read())
         if response.status == 200:
             for s in doc["samples"]:
-                s["joints"] = decode_array(s["joints"], "joints")
-                s["features"] = decode_array(s["features"], "features")
+                s["joints"], s["features"] = decode(s["joints"]), decode(s["features"])
         return response.status, doc
 
     def close(self):
@@ -115,7 +120,7 @@ def time_latency(pipe, port: int, frames: int, *, rounds: int, calls: int, encod
          "calls": len(py_times)},
         {"case": f"generate_b1_{frames}_api_{encoding}", "encoding": encoding, "median_s": api,
          "min_s": min(api_times), "calls": len(api_times), "ratio_to_python": api / py,
-         "overhead_ms": 1000 * (api - py)},
+         "ratio_of_minima": min(api_times) / min(py_times), "overhead_ms": 1000 * (api - py)},
     ]
 
 
@@ -174,11 +179,8 @@ def main(argv=None):
     port = server.server_address[1]
     frames = pipe.config.data.max_motion_length // pipe.unit * pipe.unit
     t0 = time.perf_counter()
-    if args.smoke:  # the one program the timed requests run
-        pipe.generate([PROMPT], [frames])
-    else:
-        service.warmup()
-    warmup_s = time.perf_counter() - t0
+    pipe.generate([PROMPT], [frames])  # compiles the one program every timed request runs
+    compile_s = time.perf_counter() - t0
     thread = threading.Thread(target=server.serve_forever, daemon=True)
     thread.start()
     try:
@@ -194,7 +196,7 @@ def main(argv=None):
         server.server_close()
     _common.emit("serve", args, cases, machine=machine,
                  extra={"run": str(source), "config": pipe.config.name, "frames": frames,
-                        "warmup_s": warmup_s})
+                        "first_call_s": compile_s})
 
 
 if __name__ == "__main__":

@@ -193,6 +193,7 @@ class Handler(BaseHTTPRequestHandler):
 
     protocol_version = "HTTP/1.1"
     server_version = "tcat2m-serve"
+    disable_nagle_algorithm = True  # headers and body leave at once (no delayed-ACK stall)
     app: App  # set on the subclass `make_server` builds
 
     def _serve(self, with_body: bool) -> None:

@@ -8,6 +8,7 @@ downloads are built on request with the package's own writers (`io/export.py`, `
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import secrets
 import tempfile
@@ -40,6 +41,7 @@ FORMATS = {
 }
 
 
+@functools.cache
 def video_available() -> bool:
     return importlib.util.find_spec("imageio_ffmpeg") is not None
 
