@@ -43,7 +43,7 @@ def serve(run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8000,
             "there is no authentication, anyone who can connect can generate")
     run_dir = Path(run_dir)
     log(f"[tcat2m serve] loading {run_dir} ...")
-    service = Service(load(run_dir), limits=limits, run_name=run_dir.name)
+    service = Service(load(run_dir), limits=limits, run_name=str(run_dir))
     app = App(service, max_queue=max_queue, allow_remote=allow_remote, log=log)
     try:
         server = make_server(app, host, port)

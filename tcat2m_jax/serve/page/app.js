@@ -30,7 +30,9 @@ async function api(path, body) {
 }
 
 function decode(array) {  // {"dtype": "float32", "shape", "data": base64} -> Float32Array
-  const bytes = Uint8Array.from(atob(array.data), (c) => c.charCodeAt(0));
+  const text = atob(array.data);
+  const bytes = new Uint8Array(text.length);
+  for (let i = 0; i < text.length; i++) bytes[i] = text.charCodeAt(i);
   return { shape: array.shape, data: new Float32Array(bytes.buffer) };
 }
 
