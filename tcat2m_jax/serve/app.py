@@ -102,6 +102,22 @@ class App:
                                                                    flush=True))
         self._static = {name: (path.read_bytes(), kind) for name, (path, kind) in STATIC.items()}
         self.started = time.time()
+        self._inflight = 0  # requests being handled, so that a stop can wait for their answers
+        self._idle = threading.Condition()
+
+    def begin(self) -> None:
+        with self._idle:
+            self._inflight += 1
+
+    def end(self) -> None:
+        with self._idle:
+            self._inflight -= 1
+            self._idle.notify_all()
+
+    def wait_idle(self, timeout: float) -> bool:
+        """Wait until no request is being handled (True) or `timeout` seconds pass (False)."""
+        with self._idle:
+            return self._idle.wait_for(lambda: self._inflight == 0, timeout)
 
     # -- dispatch -----------------------------------------------------------------------------
 
@@ -198,14 +214,16 @@ class Handler(BaseHTTPRequestHandler):
 
     def _serve(self, with_body: bool) -> None:
         t0 = time.perf_counter()
-        body = None
-        if with_body:
-            body = self._read_body()
+        self.app.begin()
+        try:
+            body = self._read_body() if with_body else None
             if isinstance(body, Response):
-                self._send(body, t0)
-                return
-        response = self.app.handle(self.command, self.path, self.headers, body)
-        self._send(response, t0)
+                response = body
+            else:
+                response = self.app.handle(self.command, self.path, self.headers, body)
+            self._send(response, t0)
+        finally:
+            self.app.end()
 
     def _read_body(self) -> bytes | Response:
         length = self.headers.get("Content-Length")
@@ -299,6 +317,7 @@ def serve_until_signal(server: Server, app: App, *, on_ready: Callable[[], None]
             "request finishes, queued ones get 503)")
         server.shutdown()
         app.close()
+        app.wait_idle(timeout=10.0)  # the answers of the finished and refused jobs go out
         server.server_close()
     finally:
         for s, handler in previous.items():

@@ -9,6 +9,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -74,13 +75,30 @@ def test_the_server_process_stops_cleanly_on_a_signal(tiny_run, tmp_path, signum
         assert url, "".join(lines)
         with urllib.request.urlopen(url + "api/health", timeout=30) as r:
             assert json.loads(r.read())["status"] == "ok"
+        # A request in flight when the signal comes (no warm-up: it compiles for seconds) is
+        # still answered.
+        answer = {}
+        request = urllib.request.Request(
+            url + "api/generate", data=json.dumps({"prompt": "a person walks", "length": 100,
+                                                   "seed": 4}).encode(),
+            headers={"Content-Type": "application/json"})
+
+        def post():
+            with urllib.request.urlopen(request, timeout=120) as r:
+                answer.update(status=r.status, doc=json.loads(r.read()))
+
+        client = threading.Thread(target=post)
+        client.start()
+        time.sleep(1.0)
         proc.send_signal(signum)
-        rest = proc.communicate(timeout=60)[1]
+        rest = proc.communicate(timeout=120)[1]
+        client.join(30)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 0, rest
     name = signal.Signals(signum).name
     assert f"{name}: stopping" in rest and "stopped" in rest, rest
+    assert answer["status"] == 200 and answer["doc"]["samples"][0]["length"] == 100
     with pytest.raises(OSError):  # the port is closed
         urllib.request.urlopen(url + "api/health", timeout=5)
