@@ -6,6 +6,7 @@ Skips with the reason when Chromium or playwright is missing (`.ci/run` installs
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import os
 import shutil
@@ -18,23 +19,29 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
          "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 
 
-def chromium() -> str:
+def chromium() -> str | None:
+    """Debian's chromium (or $TCAT2M_CHROMIUM), when it is an executable."""
     path = os.environ.get("TCAT2M_CHROMIUM") or shutil.which("chromium") \
         or shutil.which("chromium-browser")
-    if not path:
-        pytest.skip("no Chromium installed (apt-get install chromium, or set TCAT2M_CHROMIUM): "
-                    "the browser test of the serve page is skipped")
-    return path
+    return path if path and os.access(path, os.X_OK) else None
+
+
+# Checked at collection, before the session's server is built for nothing.
+pytestmark = [
+    pytest.mark.skipif(chromium() is None, reason="no Chromium installed (apt-get install "
+                       "chromium, or set TCAT2M_CHROMIUM): the serve page's browser test skips"),
+    pytest.mark.skipif(importlib.util.find_spec("playwright") is None,
+                       reason="playwright is not installed (pip install '.[test]'): the serve "
+                              "page's browser test skips"),
+]
 
 
 @pytest.fixture(scope="module")
 def browser():
-    path = chromium()
-    sync_api = pytest.importorskip(
-        "playwright.sync_api", reason="playwright is not installed (pip install '.[test]'): "
-                                      "the browser test of the serve page is skipped")
-    with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=path, args=FLAGS)  # a fresh temporary profile
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium(), args=FLAGS)  # a fresh profile
         yield b
         b.close()
 
