@@ -449,10 +449,6 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
-# ---------------------------------------------------------------------------------------------
-# parser
-
-
 def cmd_serve(args: argparse.Namespace) -> int:
     """A local web page and JSON API over a trained run (`tcat2m_jax/serve/`)."""
     from tcat2m_jax.serve import Limits, serve
@@ -464,6 +460,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
           warmup=not args.no_warmup, max_queue=args.queue_size,
           limits=Limits(max_samples=args.max_samples))
     return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# parser
 
 
 def build_parser() -> argparse.ArgumentParser:

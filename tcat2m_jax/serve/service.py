@@ -22,7 +22,7 @@ import numpy as np
 
 from tcat2m_jax.config import MAX_SEED
 from tcat2m_jax.motion.skeleton import get_skeleton
-from tcat2m_jax.pipeline import BUCKET, Motions, Pipeline
+from tcat2m_jax.pipeline import Motions, Pipeline, _bucket  # the pipeline's length buckets
 from tcat2m_jax.serve.validation import (
     EditRequest,
     GenerateRequest,
@@ -90,8 +90,7 @@ class Service:
         motion."""
         pipe, data = self.pipe, self.data
         lo = -(-data.min_motion_length // data.unit_length)
-        buckets = sorted({min(pipe.n_max, BUCKET * -(-t // BUCKET))
-                          for t in range(lo, pipe.n_max + 1)})
+        buckets = sorted({_bucket(t, pipe.n_max) for t in range(lo, pipe.n_max + 1)})
         steps = [(f"generate {n * data.unit_length} frames",
                   lambda n=n: pipe.generate(["a person walks"],
                                             [min(n * data.unit_length, data.max_motion_length)]))
