@@ -29,9 +29,9 @@ import numpy as np
 import vq_step
 
 import tcat2m_jax.nn.conv as nn_conv
+from tcat2m_jax.nn.models import build_tokenizer
 from tcat2m_jax.ops.conv import conv1d
 from tcat2m_jax.ops.upsample import upsample_conv
-from tcat2m_jax.train.vq_state import build_model
 
 # (op name, x shape, kernel shape, keyword arguments as sorted pairs): one layer's call.
 Layer = tuple[str, tuple[int, ...], tuple[int, ...], tuple[tuple[str, object], ...]]
@@ -60,7 +60,7 @@ def recording() -> Iterator[list[Layer]]:
 
 def model_layers(config) -> list[Layer]:
     """The convolutions of the encoder and decoder, in call order, at the step's shapes."""
-    model = build_model(config)
+    model = build_tokenizer(config)
     model.eval()  # dropout off: no RNG state to update inside the shape-only trace
     b, w, f = config.vq_train.batch_size, config.data.window_size, config.data.feature_dim
     with recording() as calls:

@@ -26,9 +26,9 @@ import numpy as np
 from flax import nnx
 
 from tcat2m_jax.config import load_config
+from tcat2m_jax.nn.models import build_stage_model
 from tcat2m_jax.nn.rvq_vae import RVQVAE
 from tcat2m_jax.pipeline import Pipeline
-from tcat2m_jax.train.transformer_loop import build_stage_model
 from tcat2m_jax.train.transformer_step import init_state, loss_fn_for, make_train_step
 
 OFFICIAL = {"pipeline_b32_196_s": 18.4, "mask_step_b64_s": 3.08, "res_step_b64_s": 3.49}

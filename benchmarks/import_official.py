@@ -34,6 +34,7 @@ from flax import nnx
 import tcat2m_jax
 import tcat2m_jax.io.state_dict as state_dict
 from tcat2m_jax.config import load_config
+from tcat2m_jax.formats.torch_zip import Namespace, write_torch_file
 from tcat2m_jax.io.import_transformers import (
     import_length_estimator,
     import_mask_transformer,
@@ -42,9 +43,8 @@ from tcat2m_jax.io.import_transformers import (
 from tcat2m_jax.io.import_vq import load_rvqvae
 from tcat2m_jax.io.official import import_official
 from tcat2m_jax.io.official_config import CLIP_DIM, KCB_HEADS
-from tcat2m_jax.io.torch_zip import Namespace, write_torch_file
+from tcat2m_jax.nn.models import build_stage_model
 from tcat2m_jax.nn.rvq_vae import RVQVAE
-from tcat2m_jax.train.transformer_loop import build_stage_model
 
 
 def official_layout(loader, model) -> dict[str, tuple[int, ...]]:

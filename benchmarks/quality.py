@@ -169,7 +169,9 @@ def main() -> None:
     from tcat2m_jax.compile_cache import enable_compilation_cache
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.eval.run_eval import evaluate_run
-    from tcat2m_jax.train.evaluator_loop import load_evaluator_run, train_evaluator
+    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.pipeline import load
+    from tcat2m_jax.train.evaluator_loop import train_evaluator
 
     s = sizes(args.smoke, args)
     root = Path(args.workdir) / ("smoke" if args.smoke else "full")
@@ -192,7 +194,7 @@ def main() -> None:
             config = run_config(base, seed=seed, tcc=tcc)
             train_s = train_run(config, data, root / name)
             t0 = time.perf_counter()
-            result = evaluate_run(root / name, data, evaluator_run=evaluator,
+            result = evaluate_run(load(root / name), data, evaluator_run=evaluator,
                                   eval_config=config.eval, seed=seed)
             runs.append({"name": name, "tcc": "on" if tcc else "off", "seed": seed,
                          "train_s": train_s, "eval_s": time.perf_counter() - t0,

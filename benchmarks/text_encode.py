@@ -17,9 +17,9 @@ import time
 
 import _common
 
-from tcat2m_jax.nn.bert import MiniLMEncoder, find_minilm_dir
-from tcat2m_jax.nn.clip_text import CLIPTextConfig, CLIPTextEncoder
-from tcat2m_jax.nn.text_encoder import bucket
+from tcat2m_jax.nn.text import bucket
+from tcat2m_jax.nn.text.bert import MiniLMEncoder, find_minilm_dir
+from tcat2m_jax.nn.text.clip import CLIPTextConfig, CLIPTextEncoder
 
 SUBJECTS = ["a person", "a man", "someone", "the figure", "a woman"]
 ACTIONS = ["walks forward", "jumps twice", "turns around to the left", "sits down on a chair",

@@ -32,7 +32,9 @@ import jax
 import numpy as np
 
 from tcat2m_jax.config import Config, load_config
-from tcat2m_jax.train.vq_state import build_model, count_params, init_state
+from tcat2m_jax.nn.model_state import count_params
+from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.train.vq_state import init_state
 from tcat2m_jax.train.vq_step import train_step
 
 GIB = 1024**3
@@ -63,7 +65,7 @@ def build_case(config: Config) -> tuple[Callable[[], dict], dict]:
     """The compiled, donated training step of `config` as a no-argument call (the state is fed
     back inside, as in training; each call blocks and returns the step's metrics), and its
     static facts: parameters, compile time, XLA's FLOP count and memory analysis."""
-    model = build_model(config)
+    model = build_tokenizer(config)
     model_def, state = init_state(model, config)
     n_params = count_params(state.params)
     batch = jax.device_put(_batch(config))

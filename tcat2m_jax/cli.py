@@ -161,7 +161,7 @@ def _evaluator_run_dir(args: argparse.Namespace):
         return None
     if not args.evaluator_run.is_dir():
         raise CLIError(f"--evaluator-run {args.evaluator_run}: directory not found")
-    from tcat2m_jax.train.evaluator_loop import load_evaluator_run
+    from tcat2m_jax.io.run_dir import load_evaluator_run
 
     return load_evaluator_run(args.evaluator_run)
 
@@ -339,16 +339,16 @@ def _check_split(args: argparse.Namespace, config, **paths):
 def cmd_eval_self_trained(args: argparse.Namespace) -> int:
     """`tcat2m eval --evaluator-run W`: the protocol with a self-trained evaluator."""
     from tcat2m_jax.eval.run_eval import evaluate_run, format_report, write_json
-    from tcat2m_jax.train.evaluator_loop import load_evaluator_run
+    from tcat2m_jax.io.run_dir import load_evaluator_run
 
     if not args.evaluator_run.is_dir():
         raise CLIError(f"--evaluator-run {args.evaluator_run}: directory not found")
     eval_config = _check_split(args, checks.run_config(args.run))
     evaluator_run = load_evaluator_run(args.evaluator_run)
     pipe = _load_pipeline(args.run)
-    result = evaluate_run(args.run, args.data, evaluator_run=evaluator_run,
+    result = evaluate_run(pipe, args.data, evaluator_run=evaluator_run,
                           eval_config=eval_config, split=args.split, seed=args.seed,
-                          pipeline=pipe, shuffled_baseline=args.shuffled_baseline,
+                          shuffled_baseline=args.shuffled_baseline,
                           progress=True)
     print(format_report(result))
     if args.out is not None:
@@ -406,9 +406,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
                                evaluator_mean=str(mean), evaluator_std=str(std),
                                glove_dir=str(args.glove))
     pipe = _load_pipeline(args.run)
-    result = evaluate_run(args.run, args.data, evaluator=evaluator,
+    result = evaluate_run(pipe, args.data, evaluator=evaluator,
                           word_vectorizer=vectorizer, eval_config=eval_config, split=args.split,
-                          seed=args.seed, pipeline=pipe, shuffled_baseline=args.shuffled_baseline,
+                          seed=args.seed, shuffled_baseline=args.shuffled_baseline,
                           progress=True)
     print(format_report(result))
     if args.out is not None:

@@ -264,7 +264,7 @@ class GenerationConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class TextConfig:
-    """Text encoder (docs/design.md section 7; `tcat2m_jax.nn.text_encoder.get_text_encoder`)."""
+    """Text encoder (docs/design.md section 7; `tcat2m_jax.nn.text.get_text_encoder`)."""
 
     encoder: str = "minilm"  # "minilm" (offline default, E=384) or "clip" (E=512)
     weights: str | None = None  # path to user-supplied weights (CLIP: OpenAI .pt or HF folder)

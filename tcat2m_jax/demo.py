@@ -101,7 +101,8 @@ def demo_quality(cfg, data_dir: Path, run_dir: Path, pipe, *, seed: int = 0,
 
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import evaluate_run
-    from tcat2m_jax.train.evaluator_loop import load_evaluator_run, train_evaluator
+    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.train.evaluator_loop import train_evaluator
 
     train_evaluator(cfg, data_dir=data_dir, workdir=run_dir)
     evaluator = load_evaluator_run(run_dir)
@@ -110,8 +111,8 @@ def demo_quality(cfg, data_dir: Path, run_dir: Path, pipe, *, seed: int = 0,
     eval_config = dataclasses.replace(cfg.eval, repeats=QUALITY_REPEATS, batch_size=batch,
                                       diversity_times=min(cfg.eval.diversity_times, batch - 1),
                                       mm_num_texts=0)
-    result = evaluate_run(run_dir, data_dir, evaluator_run=evaluator, eval_config=eval_config,
-                          seed=seed, pipeline=pipe, shuffled_baseline=True, progress=True)
+    result = evaluate_run(pipe, data_dir, evaluator_run=evaluator, eval_config=eval_config,
+                          seed=seed, shuffled_baseline=True, progress=True)
     gen, gt, shuf = result["generation"], result["ground_truth"], result["shuffled_prompts"]
     quality = {
         "split": "test", "candidates": batch, "repeats": QUALITY_REPEATS,

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,10 +27,12 @@ import numpy as np
 from flax import nnx
 
 from tcat2m_jax.config import Config, GenerationConfig, check_seed
+from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.ops.sampling import masked_decode, masked_inpaint, residual_decode
 
 BUCKET = 8  # tokens (32 frames)
+__all__ = ["BUCKET", "Motions", "Pipeline", "check_stage_configs", "load", "read_run_config"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +123,11 @@ class Pipeline:
         self.n_max = data.max_motion_length // data.unit_length
         self.mean = np.asarray(vq_model.mean[...])
         self.std = np.asarray(vq_model.std[...])
+
+    @property
+    def vq_model(self):
+        """The tokenizer (`RVQVAE`, eval mode); `self.codebook` [Q, K, D] its codebooks."""
+        return nnx.merge(*self._vq)
 
     # -- inputs ------------------------------------------------------------------------------
 
@@ -438,59 +444,8 @@ def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len, 
 
 def load(run_dir: str | Path, *, text_encoder=None) -> Pipeline:
     """A `Pipeline` for the trained run in `run_dir` (after train-vq, train-mask, train-res;
-    train-length optional)."""
-    from tcat2m_jax.train.transformer_loop import load_stage, text_encoder_for
-    from tcat2m_jax.train.vq_loop import load_vq
-
-    run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"run directory not found: {run_dir}")
-    config = read_run_config(run_dir)
-    check_stage_configs(run_dir, config)
-    vq_model, codebooks = load_vq(run_dir)
-    mask_model = load_stage(run_dir, "mask")
-    res_model = load_stage(run_dir, "res")
-    length_model = None
-    if (run_dir / "length" / "final").is_dir():
-        length_model = load_stage(run_dir, "length")
-    encoder = text_encoder if text_encoder is not None else text_encoder_for(config)
-    return Pipeline(config=config, vq_model=vq_model, codebook=codebooks.codebook,
-                    mask_model=mask_model, res_model=res_model, length_model=length_model,
-                    text_encoder=encoder)
-
-
-def read_run_config(run_dir: str | Path) -> Config:
-    """The `Config` of `RUN/config.json` (no model is loaded); errors name the file."""
-    from tcat2m_jax.config import read_config_json
-
-    if not (Path(run_dir) / "config.json").is_file():
-        raise FileNotFoundError(f"{run_dir}: not a tcat2m run directory (no config.json)")
-    return read_config_json(Path(run_dir) / "config.json", what="run config")
-
-
-def check_stage_configs(run_dir: str | Path, config: Config) -> None:
-    """ValueError when a trained stage's `final/config.json` differs from the run's config
-    (but in the steps a resumed run may change): the stage was trained for other sizes or
-    limits than the run's config promises (e.g. `data.max_motion_length`)."""
-    from tcat2m_jax.train.loop import config_differences, describe_differences
-    from tcat2m_jax.train.vq_loop import RESUMABLE_FIELDS, run_config_dict
-
-    run_dir = Path(run_dir)
-    # The evaluator's section is the evaluator stage's own (`W/evaluator/config.json`).
-    expected = json.loads(json.dumps(run_config_dict(config)))
-    for stage in ("vq", "mask", "res", "length"):
-        path = run_dir / stage / "final" / "config.json"
-        if not path.is_file():
-            continue  # a missing stage is reported by its loader
-        try:
-            saved = json.loads(path.read_text())
-        except (ValueError, UnicodeDecodeError) as e:
-            raise ValueError(f"{stage} stage: {path} is not valid JSON ({e}); the stage is "
-                             "damaged: train it again") from None
-        saved = {k: v for k, v in saved.items() if k != "evaluator"}
-        diffs = config_differences(expected, saved, ignore=RESUMABLE_FIELDS)
-        if diffs:
-            raise ValueError(
-                f"{run_dir / 'config.json'} and {path} (the config the {stage} stage was trained "
-                f"with) differ: {describe_differences(diffs, 'run', stage, limit=4)}; one of them "
-                f"was edited: restore it, or retrain the {stage} stage in a new --workdir")
+    train-length optional), read by `io.run_dir.load_run`."""
+    run = load_run(run_dir, text_encoder=text_encoder)
+    return Pipeline(config=run.config, vq_model=run.vq_model, codebook=run.codebooks.codebook,
+                    mask_model=run.mask_model, res_model=run.res_model,
+                    length_model=run.length_model, text_encoder=run.text_encoder)

@@ -1,7 +1,7 @@
 """`tcat2m eval`: the standard evaluation of a trained run (docs/design.md section 7).
 
-    evaluate_run(run_dir, data_dir, *, evaluator, word_vectorizer, eval_config, split="test",
-                 seed=0) -> dict
+    evaluate_run(pipe, data_dir, *, evaluator, word_vectorizer, eval_config, split="test",
+                 seed=0) -> dict   (pipe: a loaded `Pipeline`, `tcat2m_jax.load(run_dir)`)
     evaluate_generator(generate_fn, dataset, evaluator, *, word_vectorizer, mean, std, key,
                        eval_config, ...) -> dict   (the same for any generator of raw features)
     reconstruction_metrics(reconstruct_fn, dataset, evaluator, ...) -> dict
@@ -24,10 +24,10 @@ Each repeat shuffles the split afresh (as the official loader does) and draws it
 per clip, so the R-precision batches are new clips every repeat.
 
 The evaluator is the official one (`finest.tar` + its stats + GloVe), or one trained on the
-user's data by `tcat2m train-evaluator` (`evaluator_run=`, `train.evaluator_loop`). The report
-names it (`result["evaluator"]`: path and SHA-256 of its weights): two reports are comparable
-only when they name the same evaluator, and numbers of a self-trained evaluator are never
-comparable to published ones. Protocol sizes are checked against the split before any work
+user's data by `tcat2m train-evaluator` (`evaluator_run=`, `io.run_dir.load_evaluator_run`).
+The report names it (`result["evaluator"]`: path and SHA-256 of its weights): two reports are
+comparable only when they name the same evaluator, and numbers of a self-trained evaluator are
+never comparable to published ones. Protocol sizes are checked against the split before any work
 (`check_protocol`). Besides the protocol: `temporal` (Kendall's tau and, on synthetic data,
 the phase accuracy of the tokenizer's latents, `eval.temporal`) and, on request,
 `shuffled_prompts` (the generation metrics with each batch's captions rotated by one: what
@@ -259,7 +259,7 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
     diversity, multimodality (when eval_config.mm_num_texts > 0), foot_skating_ratio; ground
     truth: top1-3, matching_score, diversity, foot_skating_ratio. Each repeat shuffles the
     split (`_order`); `progress` prints one line per repeat with an ETA."""
-    from tcat2m_jax.train.logging import Progress
+    from tcat2m_jax.io.progress import Progress
 
     cfg = eval_config
     check_protocol(len(dataset), cfg, dataset.split)
@@ -350,47 +350,44 @@ def _pipeline_generator(pipe, *, shuffle: bool = False) -> RawGenerateFn:
     return generate
 
 
-def _tokenizer_reconstructor(run_dir: Path) -> Callable[[np.ndarray], np.ndarray]:
-    from tcat2m_jax.train.vq_loop import load_vq
-
-    model, codebooks = load_vq(run_dir)
+def _tokenizer_reconstructor(pipe) -> Callable[[np.ndarray], np.ndarray]:
+    """Raw features -> the tokenizer's reconstruction (nearest codes, no dropout), raw."""
+    model = pipe.vq_model
     vq_mean = np.asarray(model.mean[...], np.float32).reshape(1, 1, -1)
     vq_std = np.asarray(model.std[...], np.float32).reshape(1, 1, -1)
     split = nnx.split(model)
 
     def reconstruct(raw):
-        recon = _reconstruct(split, codebooks, jnp.asarray((raw - vq_mean) / vq_std))
+        recon = _reconstruct(split, pipe.codebook, jnp.asarray((raw - vq_mean) / vq_std))
         return np.asarray(recon) * vq_std + vq_mean
 
     return reconstruct
 
 
-def evaluate_run(run_dir: str | Path, data_dir: str | Path, *,
+def evaluate_run(pipe, data_dir: str | Path, *,
                  evaluator: T2MEvaluator | str | Path | None = None,
                  word_vectorizer: WordVectorizer | None = None, eval_config: EvalConfig,
-                 split: str = "test", seed: int = 0, pipeline=None, evaluator_run=None,
+                 split: str = "test", seed: int = 0, evaluator_run=None,
                  shuffled_baseline: bool = False, progress: bool = False) -> dict[str, Any]:
-    """Evaluate the trained run `run_dir` on `split` of the dataset in `data_dir`.
+    """Evaluate the trained run `pipe` (a `Pipeline`, `tcat2m_jax.load(run_dir)`) on `split`
+    of the dataset in `data_dir`: its generator, and its tokenizer's reconstruction.
 
     The evaluator, one of:
     - `evaluator`: a `T2MEvaluator` or its checkpoint path (`finest.tar` / `.npz`; default
       `eval_config.evaluator_checkpoint`); its mean/std come from `eval_config.evaluator_mean`
       / `evaluator_std`; word_vectorizer: GloVe vectors (`WordVectorizer.from_dir`);
-    - `evaluator_run`: a self-trained one (`train.evaluator_loop.load_evaluator_run(W)`), with
-      its own mean/std and word vectors.
-    pipeline: an already loaded `Pipeline` of the run (default `tcat2m_jax.load(run_dir)`).
+    - `evaluator_run`: a self-trained one (`io.run_dir.load_evaluator_run(W)`), with its own
+      mean/std and word vectors.
     Returns {"generation", "ground_truth", "reconstruction", "temporal", "repeats", "split",
     "num_samples", "seed", "eval_config", "evaluator"} (+ "shuffled_prompts" on request; see
     `evaluate_generator`)."""
     from tcat2m_jax.data.dataset import MotionDataset
-    from tcat2m_jax.pipeline import load
 
-    run_dir, data_dir = Path(run_dir), Path(data_dir)
+    data_dir = Path(data_dir)
     if not isinstance(eval_config, EvalConfig):
         raise TypeError(f"eval_config: expected an EvalConfig, got {type(eval_config).__name__}")
     if not data_dir.is_dir():
         raise FileNotFoundError(f"dataset directory not found: {data_dir}")
-    pipe = pipeline if pipeline is not None else load(run_dir)
     config: Config = pipe.config
     dim_pose, joints_num = config.data.feature_dim, config.data.joints_num
     dataset = MotionDataset.load(data_dir, config.data, split)
@@ -414,10 +411,10 @@ def evaluate_run(run_dir: str | Path, data_dir: str | Path, *,
             _pipeline_generator(pipe, shuffle=True), dataset, evaluator,
             key=jax.random.fold_in(key, 0), progress=progress, label="shuffled", **common
         )["generation"]
-    out["reconstruction"] = reconstruction_metrics(_tokenizer_reconstructor(run_dir), dataset,
+    out["reconstruction"] = reconstruction_metrics(_tokenizer_reconstructor(pipe), dataset,
                                                    evaluator, key=jax.random.fold_in(key, 1),
                                                    **common)
-    out["temporal"] = _tokenizer_temporal(run_dir, dataset)
+    out["temporal"] = _tokenizer_temporal(pipe.vq_model, dataset)
     out.update(split=split, num_samples=num, seed=seed, eval_config=_as_dict(eval_config),
                evaluator=identity)
     return out
@@ -436,7 +433,7 @@ def _self_trained(evaluator_run, dataset, dim_pose: int):
 
 def _official(evaluator, word_vectorizer, eval_config: EvalConfig, dim_pose: int):
     from tcat2m_jax.io.import_evaluator import load_evaluator_stats
-    from tcat2m_jax.nn.text_encoder import file_digest
+    from tcat2m_jax.nn.text import file_digest
 
     source = evaluator if evaluator is not None else _required(eval_config,
                                                                "evaluator_checkpoint")
@@ -452,13 +449,11 @@ def _official(evaluator, word_vectorizer, eval_config: EvalConfig, dim_pose: int
     return module, mean, std, word_vectorizer, identity
 
 
-def _tokenizer_temporal(run_dir: Path, dataset) -> dict[str, Any]:
+def _tokenizer_temporal(vq_model, dataset) -> dict[str, Any]:
     from tcat2m_jax.eval.temporal import tokenizer_alignment
-    from tcat2m_jax.train.vq_loop import load_vq
 
-    model, _ = load_vq(run_dir)
     try:
-        return tokenizer_alignment(model, dataset)
+        return tokenizer_alignment(vq_model, dataset)
     except ValueError as e:  # e.g. no category with two clips in a tiny split
         return {"skipped": str(e)}
 

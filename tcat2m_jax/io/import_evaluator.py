@@ -32,8 +32,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.io.state_dict import StateDictReader, load_state_dict
-from tcat2m_jax.io.torch_zip import CheckpointError, read_torch_file, tensors_of
+from tcat2m_jax.formats.state_dict import load_state_dict
+from tcat2m_jax.formats.torch_zip import CheckpointError, read_torch_file, tensors_of
+from tcat2m_jax.io.state_dict import StateDictReader
 from tcat2m_jax.nn.evaluator import (
     BiGRU,
     MotionEncoderBiGRUCo,
@@ -116,7 +117,7 @@ def import_motion_encoder(module: MotionEncoderBiGRUCo, state: dict[str, np.ndar
 
 def read_evaluator_checkpoint(path: str | Path) -> dict[str, np.ndarray]:
     """Flat `{encoder.name: array}` from a `.npz` (already flat) or the official torch `.tar`
-    (read without torch by `io/torch_zip.py`; each of the three state_dicts gets its entry name
+    (read without torch by `formats/torch_zip.py`; each of the three state_dicts gets its entry name
     as prefix)."""
     path = Path(path)
     if path.suffix == ".npz":

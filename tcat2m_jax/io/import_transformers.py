@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.io.state_dict import StateDictReader, fill_abstract, load_state_dict
+from tcat2m_jax.formats.state_dict import load_state_dict
+from tcat2m_jax.io.state_dict import StateDictReader, fill_abstract
 from tcat2m_jax.nn.attention import (
     TransformerDecoderLayer,
     TransformerEncoderLayer,

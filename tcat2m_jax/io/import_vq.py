@@ -32,7 +32,8 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from tcat2m_jax.io.state_dict import StateDictReader, fill_abstract, load_state_dict
+from tcat2m_jax.formats.state_dict import load_state_dict
+from tcat2m_jax.io.state_dict import StateDictReader, fill_abstract
 from tcat2m_jax.nn.conv import Decoder, Encoder, Resnet1D
 from tcat2m_jax.nn.kcb import KinematicConstraintBlock
 from tcat2m_jax.nn.rvq_vae import RVQVAE

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax.formats.torch_zip import CheckpointError, read_torch_file, tensors_of
 from tcat2m_jax.io.official_config import (
     CLIP_DIM,
     ReleaseError,
@@ -50,7 +51,6 @@ from tcat2m_jax.io.official_config import (
     vq_config,
 )
 from tcat2m_jax.io.state_dict import fill_abstract
-from tcat2m_jax.io.torch_zip import CheckpointError, read_torch_file, tensors_of
 
 # entry of the checkpoint dict -> model kind (MoMask's loaders accept the second names too)
 ENTRIES = {"vq_model": "vq", "net": "vq", "t2m_transformer": "mask", "trans": "mask",
@@ -227,9 +227,9 @@ def import_official(src: str | Path, out: str | Path, *, clip: str | Path | None
         import_residual_transformer,
     )
     from tcat2m_jax.io.import_vq import load_rvqvae
+    from tcat2m_jax.nn.models import build_stage_model
     from tcat2m_jax.nn.rvq_vae import RVQVAE
     from tcat2m_jax.ops.quantize import ema_from_codebooks
-    from tcat2m_jax.train.transformer_loop import build_stage_model
 
     src, out = Path(src), Path(out)
     if out.exists() and any(out.iterdir()) and not overwrite:
@@ -355,26 +355,23 @@ def _ignored(picked: dict[str, Found], length: bool, use_kcb: bool) -> list[str]
 
 def _write_run(out: Path, config, res_config, vq_model, books, built, mean, std, report,
                ema_from_codebooks) -> None:
-    from tcat2m_jax.train.transformer_loop import export_stage
-    from tcat2m_jax.train.transformer_step import TransformerTrainState
-    from tcat2m_jax.train.vq_loop import export_vq, run_config_dict
-    from tcat2m_jax.train.vq_state import VQTrainState, split_model
+    from tcat2m_jax.io.run_dir import export_stage, export_vq, run_config_dict
+    from tcat2m_jax.nn.model_state import split_model
 
     final, out = out, out.parent / f".{out.name}.importing"
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     (out / "config.json").write_text(json.dumps(json.loads(json.dumps(run_config_dict(config))),
                                                 indent=2, sort_keys=True) + "\n")
-    model_def, params, model_state = split_model(vq_model)
-    step = jnp.asarray(int(report["modules"]["vq"].get("total_it", 0)) % 2 ** 31, jnp.int32)
-    export_vq(out, model_def, VQTrainState(params, model_state, None,
-                                           ema_from_codebooks(books), step, None), config)
+    _, params, model_state = split_model(vq_model)
+    step = int(report["modules"]["vq"].get("total_it", 0)) % 2 ** 31
+    export_vq(out, params=params, model_state=model_state, codebooks=ema_from_codebooks(books),
+              step=step, config=config)
     for stage, (model, cfg, _) in built.items():
         _, params, model_state = split_model(model)
         it = int(report["modules"][stage].get("total_it", 0)) % 2 ** 31
-        export_stage(out, stage, TransformerTrainState(params, model_state, None,
-                                                       jnp.asarray(it, jnp.int32), None),
-                     cfg, text_dim=CLIP_DIM)
+        export_stage(out, stage, params=params, model_state=model_state, step=it, config=cfg,
+                     text_dim=CLIP_DIM)
     (out / "meta").mkdir(exist_ok=True)
     np.save(out / "meta" / "mean.npy", mean)
     np.save(out / "meta" / "std.npy", std)

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcat2m_jax.nn.text_encoder import TextEncoder, check_texts
+from tcat2m_jax.nn.text import TextEncoder, check_texts
 
 FORMAT = 1
 

@@ -31,7 +31,7 @@ from flax import nnx
 from tcat2m_jax.config import Config
 from tcat2m_jax.eval import metrics
 from tcat2m_jax.eval.protocol import motion_embeddings_jit
-from tcat2m_jax.train.vq_state import merge_model
+from tcat2m_jax.nn.model_state import merge_model
 
 BEST_FILE = "best.json"
 _GEN_SEED = 97
@@ -53,8 +53,8 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
                evaluator_run, export: Callable[[Any, Path], None]
                ) -> Callable[[Any, int], dict[str, float]]:
     from tcat2m_jax.eval.run_eval import to_evaluator_space
+    from tcat2m_jax.io.run_dir import load_vq
     from tcat2m_jax.ops.sampling import masked_decode, residual_decode
-    from tcat2m_jax.train.vq_loop import load_vq
 
     if stage not in ("mask", "res"):
         raise ValueError(f"best checkpoint by FID: stage {stage!r} generates no motion")

@@ -7,35 +7,21 @@ lost file) is skipped by `restore_latest`: it falls back to the newest one that 
 the damaged ones aside to `damaged-<step>/` (so that the resumed run writes that step anew) and
 says which it skipped.
 
-A stage's `final/` directory (the trained module alone) is written by `write_final` into a
-temporary sibling that replaces `final/` only when complete, and read by `restore_final`, whose
-errors name the stage, the file and what to do.
+A stage's `final/` directory (the trained module alone) is the run directory's
+(`io/final_dir.py`, `io/run_dir.py`).
 """
 
 from __future__ import annotations
 
 import shutil
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import jax
 import orbax.checkpoint as ocp
 
-# What orbax raises for a checkpoint it cannot read into the given structure (damaged files,
-# another tree layout, a missing item).
-RESTORE_ERRORS = (ValueError, KeyError, OSError)
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be restored into the requested state."""
-
-
-def _first_line(err: BaseException, limit: int = 300) -> str:
-    text = str(err.args[0]) if isinstance(err, KeyError) and err.args else str(err)
-    line = text.strip().splitlines()[0] if text.strip() else type(err).__name__
-    return line if len(line) <= limit else line[:limit] + "..."
+from tcat2m_jax.io.final_dir import RESTORE_ERRORS, CheckpointError, first_line
 
 
 class Checkpointer:
@@ -90,7 +76,7 @@ class Checkpointer:
                 f"this model and config build, or its files are damaged: a checkpoint of "
                 f"another config, one written before the parameter layout changed "
                 f"(feed-forward `linear2.weight` [out, in], attention `in_proj_kernel` [D, 3D], "
-                f"December 2026), or a truncated file. Orbax: {_first_line(err)}") from err
+                f"December 2026), or a truncated file. Orbax: {first_line(err)}") from err
         return out["state"], dict(out["meta"] or {})
 
     def restore_latest(self, like: Any) -> tuple[int | None, Any, dict[str, Any]]:
@@ -134,53 +120,3 @@ class Checkpointer:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-# ---------------------------------------------------------------------------------------------
-# a stage's final/ directory
-
-
-def write_final(final: str | Path, write: Callable[[Path], None]) -> Path:
-    """Fill a stage's `final/` directory atomically: `write(tmp)` fills the empty sibling
-    `final.tmp/`, which then replaces `final/`. Killed before, the old `final/` (if any) is
-    intact; killed within the two renames, there is none, and `load` says so."""
-    final = Path(final).absolute()
-    tmp, old = final.with_name(final.name + ".tmp"), final.with_name(final.name + ".old")
-    for leftover in (tmp, old):
-        shutil.rmtree(leftover, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    write(tmp)
-    if final.exists():
-        final.rename(old)
-    tmp.rename(final)
-    shutil.rmtree(old, ignore_errors=True)
-    return final
-
-
-def save_final_state(path: str | Path, tree: Any) -> None:
-    """Write the pytree of host arrays `tree` as the orbax checkpoint `path` (in `final/`)."""
-    with ocp.StandardCheckpointer() as ckptr:
-        ckptr.save(Path(path).absolute(), tree, force=True)
-
-
-def restore_final(path: str | Path, like: Any, *, stage: str, fix: str) -> Any:
-    """The orbax checkpoint `path` (a stage's `final/state`) restored into the structure of
-    `like`; a `CheckpointError` naming the stage, the file and `fix` (what to do) otherwise."""
-    path = Path(path).absolute()
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, like)
-    try:
-        with ocp.StandardCheckpointer() as ckptr:
-            return ckptr.restore(path, abstract)
-    except RESTORE_ERRORS as err:
-        raise CheckpointError(
-            f"{stage} stage: {path} does not restore: its files are damaged, or they do not "
-            f"match {path.parent / 'config.json'} (edited?); {fix}. Orbax: {_first_line(err)}"
-        ) from None
-
-
-def starts_from_final(stage_dir: str | Path) -> bool:
-    """Whether a stage fine-tunes its exported module: it has a `final/` (e.g. written by
-    `tcat2m import-official`) and no checkpoints yet, so training starts from that module
-    (with a fresh optimizer) instead of a random initialisation."""
-    stage_dir = Path(stage_dir)
-    return (stage_dir / "final").is_dir() and not (stage_dir / "checkpoints").exists()

@@ -29,10 +29,10 @@ from flax import nnx
 
 from tcat2m_jax.config import Config, EvaluatorConfig
 from tcat2m_jax.nn.evaluator import MovementConvEncoder, T2MEvaluator
+from tcat2m_jax.nn.model_state import ModelDef, merge_model, split_model
 from tcat2m_jax.nn.movement_decoder import MovementConvDecoder
 from tcat2m_jax.ops.evaluator_losses import matched_mismatched_loss
 from tcat2m_jax.train.transformer_step import TransformerTrainState
-from tcat2m_jax.train.vq_state import ModelDef, merge_model, split_model
 
 
 def evaluator_sizes(config: Config, dim_word: int) -> dict[str, int]:

@@ -22,12 +22,11 @@ after it, so the newest checkpoint on disk is the last good state.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import signal
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,8 +35,9 @@ from typing import Any
 import jax
 import numpy as np
 
+from tcat2m_jax.io.progress import Progress
 from tcat2m_jax.train.checkpoint import Checkpointer
-from tcat2m_jax.train.logging import MetricsLogger, Progress
+from tcat2m_jax.train.logging import MetricsLogger
 from tcat2m_jax.train.workdir_lock import stage_lock
 
 
@@ -63,66 +63,6 @@ class LoopOptions:
                      "keep_checkpoints"):
             if getattr(self, name) < 1:
                 raise ValueError(f"loop option {name}: expected >= 1, got {getattr(self, name)!r}")
-
-
-# ---------------------------------------------------------------------------------------------
-# the run's config file
-
-
-def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
-                          may_differ: Sequence[str] = ()) -> None:
-    """Write `workdir/config.json`, or check that an existing one matches `config_dict`.
-
-    `may_differ` lists dotted fields (e.g. `"vq_train.num_steps"`) that a resumed run may change;
-    the file is then updated to the new values. Any other difference raises `ValueError` naming
-    the fields, so a run is never silently resumed under another configuration.
-    """
-    workdir = Path(workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    path = workdir / "config.json"
-    new = json.loads(json.dumps(config_dict))  # tuples -> lists, as stored
-    if path.exists():
-        try:
-            old = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON ({e}); remove it or use another --workdir")\
-                from None
-        diffs = config_differences(old, new, ignore=may_differ)
-        if diffs:
-            raise ValueError(
-                f"{path}: the run in {workdir} was started with a different config "
-                f"({describe_differences(diffs, 'saved', 'given', limit=8)}); resume with the "
-                "same config or choose a new --workdir")
-        if old == new:
-            return
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(new, indent=2, sort_keys=True) + "\n")
-    tmp.replace(path)
-
-
-def config_differences(a: dict[str, Any], b: dict[str, Any], *, ignore: Sequence[str] = ()
-                       ) -> list[tuple[str, Any, Any]]:
-    """`(dotted field, value in a, value in b)` for every field where two config dicts differ
-    (`"<missing>"` for a field one lacks), except the dotted fields in `ignore`."""
-    return [d for d in _diff(a, b) if d[0] not in ignore]
-
-
-def describe_differences(diffs: Sequence[tuple[str, Any, Any]], a: str, b: str, *,
-                         limit: int) -> str:
-    """`config_differences` as text: "field: A value, B value; ..." for the first `limit`,
-    then "(and N more)"."""
-    text = "; ".join(f"{k}: {a} {x!r}, {b} {y!r}" for k, x, y in diffs[:limit])
-    return text + (f" (and {len(diffs) - limit} more)" if len(diffs) > limit else "")
-
-
-def _diff(a: Any, b: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
-    if isinstance(a, dict) and isinstance(b, dict):
-        out = []
-        for k in sorted(set(a) | set(b)):
-            key = f"{prefix}.{k}" if prefix else str(k)
-            out += _diff(a.get(k, "<missing>"), b.get(k, "<missing>"), key)
-        return out
-    return [] if a == b else [(prefix, a, b)]
 
 
 # ---------------------------------------------------------------------------------------------

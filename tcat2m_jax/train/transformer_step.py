@@ -27,13 +27,13 @@ import optax
 from flax import nnx
 
 from tcat2m_jax.config import TransformerTrainConfig
+from tcat2m_jax.nn.model_state import ModelDef, merge_model, split_model
+from tcat2m_jax.nn.models import STAGES
 from tcat2m_jax.ops.masking import lengths_to_mask, training_mask
 from tcat2m_jax.ops.transformer_losses import condition_drop, masked_cross_entropy, residual_layer
 from tcat2m_jax.train.schedules import learning_rate_schedule
-from tcat2m_jax.train.vq_state import ModelDef, merge_model, split_model
 
 Stage = str  # "mask" | "res" | "length"
-STAGES = ("mask", "res", "length")
 
 
 class TransformerTrainState(NamedTuple):

@@ -1,4 +1,4 @@
-"""Training the TCaS-VQ-VAE tokenizer: `train_vq(config, data_dir=, workdir=)`, `load_vq`.
+"""Training the TCaS-VQ-VAE tokenizer: `train_vq(config, data_dir=, workdir=)`.
 
 Run directory layout::
 
@@ -7,8 +7,8 @@ Run directory layout::
     W/vq/metrics.jsonl            train/* every log_every steps, val/* every eval_every steps
     W/vq/tensorboard/             the same scalars as TensorBoard event files
     W/vq/final/                   the tokenizer alone (params, mean/std, codebooks) for
-                                  inference and the transformer stages: `load_vq(W)`; written
-                                  only when training completes (not when interrupted)
+                                  inference and the transformer stages (`io.run_dir.load_vq`);
+                                  written only when training completes (not when interrupted)
     W/vq/train.lock               held while training (`workdir_lock.py`)
 
 Batches are a pure function of (seed, step) (`MotionDataset.vq_category_batch`), the step's keys
@@ -24,24 +24,26 @@ vel, contacts) on normalised features; perplexity of the chosen codes.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import nnx
 
-from tcat2m_jax.config import Config, read_config_json
-from tcat2m_jax.motion import feature_slices, recover_from_ric
-from tcat2m_jax.train.checkpoint import (
-    restore_final,
-    save_final_state,
-    starts_from_final,
-    write_final,
+from tcat2m_jax.config import Config
+from tcat2m_jax.io.final_dir import starts_from_final
+from tcat2m_jax.io.run_dir import (
+    RESUMABLE_FIELDS,
+    check_or_write_config,
+    export_vq,
+    load_vq,
+    run_config_dict,
 )
-from tcat2m_jax.train.loop import check_or_write_config, options_from, train_loop
+from tcat2m_jax.motion import feature_slices, recover_from_ric
+from tcat2m_jax.nn.model_state import ModelDef, count_params, merge_model, split_model
+from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.train.loop import options_from, train_loop
 from tcat2m_jax.train.sharding import (
     check_batch_divisible,
     data_mesh,
@@ -49,28 +51,9 @@ from tcat2m_jax.train.sharding import (
     replicated,
     shard_batch,
 )
-from tcat2m_jax.train.vq_state import (
-    ModelDef,
-    VQTrainState,
-    build_model,
-    count_params,
-    init_state,
-    merge_model,
-    split_model,
-)
+from tcat2m_jax.train.vq_state import VQTrainState, init_state
 from tcat2m_jax.train.vq_step import make_train_step, step_config
 from tcat2m_jax.train.workdir_lock import stage_lock
-
-# Fields a resumed run may change (training longer is still exact: schedules use milestones).
-RESUMABLE_FIELDS = ("vq_train.num_steps", "transformer_train.num_steps")
-
-
-def run_config_dict(config: Config) -> dict[str, Any]:
-    """What `W/config.json` holds for the generator's stages: the config without its
-    `evaluator` section (the evaluator keeps its own, `W/evaluator/config.json`), so that
-    changing how an evaluator trains never blocks resuming the generator."""
-    return {k: v for k, v in config.to_dict().items() if k != "evaluator"}
-
 
 EVAL_SEED = 1234  # the validation windows, fixed for the whole run
 
@@ -163,7 +146,7 @@ def _train_vq(config: Config, data_dir: Path, workdir: Path, progress: bool, dev
     tr, tcc = config.vq_train, config.tcc
     check_batch_divisible(tr.batch_size, mesh)
 
-    model = build_model(config, mean=train_ds.mean, std=train_ds.std)
+    model = build_tokenizer(config, mean=train_ds.mean, std=train_ds.std)
     model_def, state = init_state(model, config)
     fine_tune = starts_from_final(workdir / "vq")
     if fine_tune:  # the exported (or imported) tokenizer, its codebooks and mean/std
@@ -192,7 +175,8 @@ def _train_vq(config: Config, data_dir: Path, workdir: Path, progress: bool, dev
     state, summary = train_loop(state=state, step_fn=step_fn, batch_fn=batch_fn, workdir=stage,
                                 options=options_from(tr, progress=progress), eval_fn=eval_fn)
     if not summary["interrupted"]:
-        export_vq(workdir, model_def, state, config)
+        export_vq(workdir, params=state.params, model_state=state.model_state,
+                  codebooks=state.codebooks, step=state.step, config=config)
     summary.update({
         "workdir": str(workdir), "fine_tuned": fine_tune,
         "final_dir": None if summary["interrupted"] else str(stage / "final"),
@@ -203,66 +187,3 @@ def _train_vq(config: Config, data_dir: Path, workdir: Path, progress: bool, dev
     if initial_eval is not None:
         summary["eval_initial"] = initial_eval
     return summary
-
-
-# ---------------------------------------------------------------------------------------------
-# the trained tokenizer alone
-
-
-def _export_tree(model_def: ModelDef, params, model_state, codebooks) -> dict[str, Any]:
-    return {"params": params, "model_state": model_state, "codebooks": codebooks}
-
-
-def export_vq(workdir: str | Path, model_def: ModelDef, state: VQTrainState,
-              config: Config) -> Path:
-    """Write `W/vq/final/` (params, mean/std, codebooks, config.json, step.json) atomically
-    (`write_final`); returns the directory."""
-    tree = _export_tree(model_def, state.params, state.model_state, state.codebooks)
-    tree = jax.device_get(tree)
-
-    def write(final: Path) -> None:
-        save_final_state(final / "state", tree)
-        (final / "config.json").write_text(json.dumps(config.to_dict(), indent=2,
-                                                      sort_keys=True))
-        (final / "step.json").write_text(json.dumps({"step": int(jax.device_get(state.step))}))
-
-    return write_final(Path(workdir).absolute() / "vq" / "final", write)
-
-
-def load_vq(workdir: str | Path):
-    """`(model, codebooks)` of a trained tokenizer: `model` an `RVQVAE` in eval mode,
-    `codebooks` its `CodebookState` (`codebooks.codebook [Q, K, D]` for `decode_codes`).
-
-    `workdir` is a run directory (reads `W/vq/final`) or a `final` directory itself.
-    """
-    workdir = Path(workdir).absolute()
-    final = workdir if (workdir / "state").is_dir() else workdir / "vq" / "final"
-    if not (final / "state").is_dir() or not (final / "config.json").is_file():
-        raise FileNotFoundError(f"{final}: no trained tokenizer (expected state/ and config.json"
-                                " written at the end of `tcat2m train-vq`)")
-    config = read_final_config(final, "vq")
-    # Abstract build (no random initialisation): every array comes from the checkpoint, the
-    # dropout streams are keyed from the seed.
-    model = nnx.eval_shape(lambda: build_model(config))
-    model_def, params, model_state = split_model(model)
-    like = _export_tree(model_def, params, model_state, jax.eval_shape(model.init_codebooks))
-    run = final.parent.parent
-    tree = restore_final(final / "state", like, stage="vq",
-                         fix=f"run `tcat2m train-vq --workdir {run} --data DATA` again to export "
-                             "it anew from its checkpoints (or retrain in a new --workdir)")
-    model = merge_model(model_def, tree["params"], tree["model_state"],
-                        key=jax.random.key(config.vq_train.seed))
-    model.eval()
-    return model, tree["codebooks"]
-
-
-def read_final_config(final: Path, stage: str) -> Config:
-    """The `Config` of `final/config.json` of `stage`; `ValueError` naming the file otherwise."""
-    return read_config_json(final / "config.json", what=f"{stage} stage config")
-
-
-def load_vq_config(workdir: str | Path) -> Config:
-    final = Path(workdir) / "vq" / "final" / "config.json"
-    if not final.is_file():
-        raise FileNotFoundError(f"{final}: not found")
-    return Config.from_dict(json.loads(final.read_text()))

@@ -26,17 +26,13 @@ import jax.numpy as jnp
 import optax
 
 from tcat2m_jax.config import Config
+from tcat2m_jax.nn.model_state import ModelDef, merge_model
 from tcat2m_jax.ops import losses
 from tcat2m_jax.ops.quantize import sample_num_active
 from tcat2m_jax.ops.tcc import alignment_loss
+from tcat2m_jax.train.schedules import learning_rate_schedule
 from tcat2m_jax.train.sharding import batch_sharded, replicated
-from tcat2m_jax.train.vq_state import (
-    ModelDef,
-    VQTrainState,
-    learning_rate_schedule,
-    make_optimizer,
-    merge_model,
-)
+from tcat2m_jax.train.vq_state import VQTrainState, make_optimizer
 
 
 def step_keys(state: VQTrainState) -> dict[str, jax.Array]:

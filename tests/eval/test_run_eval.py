@@ -134,9 +134,8 @@ def setup(tiny_run, tmp_path_factory):
 @pytest.fixture(scope="module")
 def result(setup):
     s = setup
-    return run_eval.evaluate_run(s["run"], s["data"], evaluator=s["evaluator_path"],
-                                 word_vectorizer=s["vectorizer"], eval_config=s["cfg"], seed=0,
-                                 pipeline=s["pipe"])
+    return run_eval.evaluate_run(s["pipe"], s["data"], evaluator=s["evaluator_path"],
+                                 word_vectorizer=s["vectorizer"], eval_config=s["cfg"], seed=0)
 
 
 def test_exported_evaluator_imports_back_exactly(setup):
@@ -208,17 +207,16 @@ def test_input_errors(setup, tmp_path):
                                          "251"):
         run_eval.resolve_evaluator(s["evaluator_path"], dim_pose=251)
     with pytest.raises(TypeError, match="word_vectorizer: expected a WordVectorizer"):
-        run_eval.evaluate_run(s["run"], s["data"], evaluator=s["evaluator"],
-                              word_vectorizer=None, eval_config=s["cfg"], pipeline=s["pipe"])
+        run_eval.evaluate_run(s["pipe"], s["data"], evaluator=s["evaluator"],
+                              word_vectorizer=None, eval_config=s["cfg"])
     small = WordVectorizer(np.zeros((1, 16), np.float32), ["unk"], {"unk": 0})
     with pytest.raises(ValueError, match="16-dim vectors, the evaluator's text encoder reads "
                                          "300"):
-        run_eval.evaluate_run(s["run"], s["data"], evaluator=s["evaluator"],
-                              word_vectorizer=small, eval_config=s["cfg"], pipeline=s["pipe"])
+        run_eval.evaluate_run(s["pipe"], s["data"], evaluator=s["evaluator"],
+                              word_vectorizer=small, eval_config=s["cfg"])
     with pytest.raises(ValueError, match="eval_config.evaluator_mean: expected a path"):
-        run_eval.evaluate_run(s["run"], s["data"], evaluator=s["evaluator"],
-                              word_vectorizer=s["vectorizer"], eval_config=EvalConfig(**EVAL),
-                              pipeline=s["pipe"])
+        run_eval.evaluate_run(s["pipe"], s["data"], evaluator=s["evaluator"],
+                              word_vectorizer=s["vectorizer"], eval_config=EvalConfig(**EVAL))
     with pytest.raises(FileNotFoundError, match="none of .*eval_t2m_mean.npy"):
         run_eval.find_evaluator_stats(tmp_path, "humanml3d")
     with pytest.raises(ValueError, match="config eval.mm_repeats: expected > mm_times=10"):

@@ -98,7 +98,7 @@ def test_missing_and_incompatible_evaluator(tiny_run, evaluator_dir, tmp_path, c
     shutil.copytree(evaluator_dir / "evaluator" / "final", other / "evaluator" / "final")
     meta_path = other / "evaluator" / "final" / "meta.json"
     meta = json.loads(meta_path.read_text())
-    from tcat2m_jax.train.evaluator_loop import load_evaluator_run
+    from tcat2m_jax.io.run_dir import load_evaluator_run
 
     run = load_evaluator_run(other)
     run.evaluator.dim_pose = 251

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcat2m_jax.io.torch_zip import Namespace, write_torch_file
+from tcat2m_jax.formats.torch_zip import Namespace, write_torch_file
 from tests.conftest import ROOT, SHARED_DATA
 
 TORCH_FIXTURES = ROOT / "tests" / "fixtures" / "torch"

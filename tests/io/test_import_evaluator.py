@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tcat2m_jax.formats.torch_zip import CheckpointError, write_torch_file
 from tcat2m_jax.io.import_evaluator import (
     import_evaluator,
     import_motion_encoder,
@@ -15,7 +16,6 @@ from tcat2m_jax.io.import_evaluator import (
     normalize_for_evaluator,
     read_evaluator_checkpoint,
 )
-from tcat2m_jax.io.torch_zip import CheckpointError, write_torch_file
 from tcat2m_jax.nn.evaluator import MotionEncoderBiGRUCo, T2MEvaluator
 
 SIZES = dict(dim_pose=263, dim_text_hidden=16, dim_motion_hidden=32, dim_movement_enc_hidden=32,

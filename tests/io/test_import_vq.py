@@ -77,7 +77,7 @@ def test_abstract_model_is_filled_completely(golden, tmp_path):
     # .npz with the same entry name: `key=` selects it in both formats.
     import jax
 
-    from tcat2m_jax.io.torch_zip import write_torch_file
+    from tcat2m_jax.formats.torch_zip import write_torch_file
 
     g = golden("rvqvae_nofrb")
     params = _params(g)

@@ -18,9 +18,9 @@ from flax import nnx
 
 import tcat2m_jax
 from tcat2m_jax.cli import main
+from tcat2m_jax.formats.torch_zip import CheckpointError, write_torch_file
 from tcat2m_jax.io.official import import_official
 from tcat2m_jax.io.official_config import read_opt
-from tcat2m_jax.io.torch_zip import CheckpointError, write_torch_file
 from tests.io.official_release import MASK, RES, VQ, write_release
 
 
@@ -103,8 +103,9 @@ def test_training_an_imported_run_fine_tunes_the_released_weights(golden, tmp_pa
     step (its warmed-up learning rate is lr / warmup_steps = 1e-7) leaves every weight within
     1e-5 of the imported one, where a random initialisation is ~0.1 away."""
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
+    from tcat2m_jax.io.run_dir import load_stage
     from tcat2m_jax.pipeline import read_run_config
-    from tcat2m_jax.train.transformer_loop import load_stage, train_mask
+    from tcat2m_jax.train.transformer_loop import train_mask
 
     src = write_release(tmp_path / "release", golden)
     run = tmp_path / "run"
@@ -250,7 +251,7 @@ def test_malicious_checkpoint_in_a_release_is_refused(golden, tmp_path, capsys):
     import pickle
     import zipfile
 
-    from tests.io.test_torch_zip import _Shell
+    from tests.formats.test_torch_zip import _Shell
 
     src = write_release(tmp_path / "src", golden)
     marker = tmp_path / "ran"
@@ -262,7 +263,7 @@ def test_malicious_checkpoint_in_a_release_is_refused(golden, tmp_path, capsys):
     assert "net_best_fid.tar: refused to load" in err and "system" in err
     assert not marker.exists() and not (tmp_path / "run").exists()
     # The CLIP weights path of a run comes from its config.json: also read safely.
-    from tcat2m_jax.nn.clip_text import read_clip_weights
+    from tcat2m_jax.nn.text.clip import read_clip_weights
 
     clip = tmp_path / "ViT-B-32.pt"
     with zipfile.ZipFile(clip, "w") as z:

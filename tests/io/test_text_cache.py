@@ -122,7 +122,7 @@ def test_killed_run_leaves_valid_cache(tmp_path):
 
 
 def test_with_real_encoder(tmp_path):
-    from tcat2m_jax.nn.clip_text import CLIPTextConfig, CLIPTextEncoder
+    from tcat2m_jax.nn.text.clip import CLIPTextConfig, CLIPTextEncoder
 
     enc = CLIPTextEncoder.load(random_init=True, max_batch=4,
                                config=CLIPTextConfig(width=16, num_layers=1, num_heads=2,

@@ -12,11 +12,8 @@ import numpy as np
 import pytest
 
 from tcat2m_jax.config import load_config
-from tcat2m_jax.train.evaluator_loop import (
-    load_evaluator_run,
-    train_evaluator,
-    weights_digest,
-)
+from tcat2m_jax.io.run_dir import load_evaluator_run, weights_digest
+from tcat2m_jax.train.evaluator_loop import train_evaluator
 from tcat2m_jax.train.logging import read_jsonl
 
 SMALL = dict(dim_text_hidden=32, dim_motion_hidden=32, dim_movement_enc_hidden=32,

@@ -23,14 +23,15 @@ chex.set_n_cpu_devices(8)  # before JAX starts its backend
 import jax, numpy as np
 from _micro import micro_config, random_batch
 from tcat2m_jax.train.sharding import data_mesh, replicate, replicated, shard_batch
-from tcat2m_jax.train.vq_state import build_model, init_state
+from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.train.vq_state import init_state
 from tcat2m_jax.train.vq_step import make_train_step
 assert len(jax.devices()) == 8, jax.devices()
 config = micro_config()
 out = {}
 for n in (1, 8):
     mesh = data_mesh(jax.devices()[:n])
-    model_def, state = init_state(build_model(config), config)
+    model_def, state = init_state(build_tokenizer(config), config)
     state = replicate(state, mesh)
     batch = random_batch(config)
     batch = {"motion": shard_batch(batch["motion"], mesh),

@@ -13,8 +13,9 @@ import pytest
 
 from tcat2m_jax.config import Config
 from tcat2m_jax.data.dataset import MotionDataset
+from tcat2m_jax.io.run_dir import load_vq
 from tcat2m_jax.train.logging import read_jsonl
-from tcat2m_jax.train.vq_loop import load_vq, train_vq
+from tcat2m_jax.train.vq_loop import train_vq
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _micro import micro_config  # noqa: E402
@@ -67,10 +68,11 @@ def test_outputs(reference, config):
     model, codebooks = load_vq(work)
     assert codebooks.codebook.shape == (2, 16, 16)
     # The exported tokenizer is the last checkpoint's model (params and codebooks).
+    from tcat2m_jax.nn.models import build_tokenizer
     from tcat2m_jax.train.checkpoint import Checkpointer
-    from tcat2m_jax.train.vq_state import build_model, init_state
+    from tcat2m_jax.train.vq_state import init_state
 
-    _, like = init_state(build_model(config), config)
+    _, like = init_state(build_tokenizer(config), config)
     _, state, _ = Checkpointer(work / "vq" / "checkpoints").restore_latest(like)
     for a, b in zip(_final_params(work), jax.tree.leaves((state.params, state.codebooks)),
                     strict=True):

@@ -11,7 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcat2m_jax.train.vq_state import build_model, init_state, learning_rate_schedule
+from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.train.schedules import learning_rate_schedule
+from tcat2m_jax.train.vq_state import init_state
 from tcat2m_jax.train.vq_step import make_train_step
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -21,7 +23,7 @@ from _micro import micro_config, random_batch  # noqa: E402
 @pytest.fixture(scope="module")
 def two_steps():
     config = micro_config(use_kcb=False)
-    model_def, state = init_state(build_model(config), config)
+    model_def, state = init_state(build_tokenizer(config), config)
     params0 = jax.tree.map(np.asarray, state.params)
     step = make_train_step(model_def, config)
     state, m1 = step(state, random_batch(config, 0))
@@ -61,7 +63,7 @@ def test_state_advances(two_steps):
 
 def test_bad_batch_shape_message(two_steps):
     config, *_ = two_steps
-    model_def, state = init_state(build_model(config), config)
+    model_def, state = init_state(build_tokenizer(config), config)
     step = make_train_step(model_def, config, donate=False)
     batch = random_batch(config)
     batch["motion"] = batch["motion"][..., :100]

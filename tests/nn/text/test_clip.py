@@ -1,6 +1,6 @@
 """CLIP text tower: loaders (Hugging Face and OpenAI layouts), causality, EOT pooling, errors.
 
-Parity with the Hugging Face PyTorch model is in `test_text_clip_hf.py` (needs torch).
+Parity with the Hugging Face PyTorch model is in `test_clip_hf.py` (needs torch).
 """
 
 from __future__ import annotations
@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from safetensors.numpy import save_file
 
-from tcat2m_jax.nn.clip_text import (
+from tcat2m_jax.nn.text import get_text_encoder
+from tcat2m_jax.nn.text.clip import (
     CLIPTextConfig,
     CLIPTextEncoder,
     random_hf_state,
     read_clip_weights,
 )
-from tcat2m_jax.nn.text_encoder import get_text_encoder
 
 TINY = CLIPTextConfig(width=32, num_layers=2, num_heads=4, embed_dim=24)
 TEXTS = ["a person walks", "someone jumps twice then sits down", "a cat"]

@@ -1,4 +1,4 @@
-"""Tests of `tcat2m_jax.io.torch_zip`: torch's formats read without torch, and nothing else.
+"""Tests of `tcat2m_jax.formats.torch_zip`: torch's formats read without torch, and nothing else.
 
 Fixtures tests/fixtures/torch/*: written by torch 2.13.0 (tests/fixtures/make_torch_fixtures.py);
 `*_expected.npz` hold torch's own view of the same tensors (`.numpy()` of `torch.load` /
@@ -16,8 +16,8 @@ import ml_dtypes
 import numpy as np
 import pytest
 
-from tcat2m_jax.io.state_dict import load_state_dict
-from tcat2m_jax.io.torch_zip import (
+from tcat2m_jax.formats.state_dict import load_state_dict
+from tcat2m_jax.formats.torch_zip import (
     CheckpointError,
     Namespace,
     read_torch_file,

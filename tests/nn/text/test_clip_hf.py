@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tcat2m_jax.nn.clip_text import CLIPTextEncoder
-from tcat2m_jax.nn.clip_tokenizer import CLIPTokenizer
+from tcat2m_jax.nn.text.clip import CLIPTextEncoder
+from tcat2m_jax.nn.text.clip_tokenizer import CLIPTokenizer
 
-from .test_text_clip import hf_to_openai
+from .test_clip import hf_to_openai
 
 torch = pytest.importorskip("torch")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tcat2m_jax.nn.clip_tokenizer import CLIPTokenizer, byte_symbols, find_vocab, pre_tokenize
+from tcat2m_jax.nn.text.clip_tokenizer import CLIPTokenizer, byte_symbols, find_vocab, pre_tokenize
 
 
 @pytest.fixture(scope="module")

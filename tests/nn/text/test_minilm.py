@@ -12,10 +12,9 @@ import numpy as np
 import pytest
 
 from tcat2m_jax.config import TextConfig
-from tcat2m_jax.nn import bert
-from tcat2m_jax.nn.text_encoder import get_text_encoder, text_encoder_from_config
+from tcat2m_jax.nn.text import bert, get_text_encoder, text_encoder_from_config
 
-FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "minilm_reference.npz"
+FIXTURE = Path(__file__).resolve().parents[2] / "fixtures" / "minilm_reference.npz"
 
 
 @pytest.fixture(scope="module")

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tcat2m_jax.nn.text_encoder import check_texts
+from tcat2m_jax.nn.text.base import check_texts
 
 VOCAB_FILE = "bpe_simple_vocab_16e6.txt.gz"
 SOT_TOKEN, EOT_TOKEN = "<|startoftext|>", "<|endoftext|>"
@@ -67,7 +67,7 @@ def find_vocab(path: str | Path | None = None) -> Path:
             raise FileNotFoundError(f"CLIP tokenizer: vocabulary file not found: {path} "
                                     f"(expected {VOCAB_FILE})")
         return path
-    candidates = [Path(__file__).resolve().parents[1] / "assets" / VOCAB_FILE]
+    candidates = [Path(__file__).resolve().parents[2] / "assets" / VOCAB_FILE]
     for package in ("open_clip", "clip"):
         spec = importlib.util.find_spec(package)
         if spec is not None and spec.origin is not None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from tcat2m_jax.config import TextConfig
-from tcat2m_jax.nn import text_encoder as te
+from tcat2m_jax.nn import text as te
 
 
 def test_registry_names_and_unknown():

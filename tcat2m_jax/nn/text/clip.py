@@ -12,7 +12,7 @@ padding mask is needed, and `encode` runs only the first 16/32/64/77 positions (
 that holds the batch's longest caption); outputs are zero-padded back to 77.
 
 Weights: the OpenAI `.pt` file (a TorchScript archive or a plain state_dict, read without torch
-by the tensors-only reader of `io/torch_zip.py`; keys `token_embedding.weight`,
+by the tensors-only reader of `formats/torch_zip.py`; keys `token_embedding.weight`,
 `positional_embedding`, `transformer.resblocks.N.attn.in_proj_weight`, `ln_final.*`,
 `text_projection`), a `.npz`
 export of it, or Hugging Face safetensors of `CLIPTextModelWithProjection` / `CLIPModel`
@@ -37,9 +37,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.io.state_dict import load_state_dict, require
-from tcat2m_jax.nn.clip_tokenizer import CLIPTokenizer
-from tcat2m_jax.nn.text_encoder import bucket, check_loaded, file_digest, run_batched
+from tcat2m_jax.formats.state_dict import load_state_dict, require
+from tcat2m_jax.nn.text.base import bucket, check_loaded, file_digest, run_batched
+from tcat2m_jax.nn.text.clip_tokenizer import CLIPTokenizer
 
 HF_PREFIX = "text_model."
 WEIGHTS_HELP = (
@@ -285,8 +285,8 @@ def _heads_from_hf_config(weights: Path) -> int | None:
 
 def _read_torch(path: Path) -> dict[str, np.ndarray]:
     """OpenAI's `.pt` (a TorchScript archive) or a `torch.save` state_dict, read as tensors
-    only (`io/torch_zip.py`: no torch, no pickled code runs)."""
-    from tcat2m_jax.io.torch_zip import read_torch_file, tensors_of
+    only (`formats/torch_zip.py`: no torch, no pickled code runs)."""
+    from tcat2m_jax.formats.torch_zip import read_torch_file, tensors_of
 
     obj = read_torch_file(path)
     if isinstance(obj, dict) and "state_dict" in obj and isinstance(obj["state_dict"], dict):

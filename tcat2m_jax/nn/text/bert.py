@@ -29,8 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.io.state_dict import require
-from tcat2m_jax.nn.text_encoder import (
+from tcat2m_jax.formats.state_dict import require
+from tcat2m_jax.nn.text.base import (
     bucket,
     check_loaded,
     check_texts,
