@@ -29,7 +29,8 @@ from tcat2m_jax.config import load_config
 from tcat2m_jax.nn.models import build_stage_model
 from tcat2m_jax.nn.rvq_vae import RVQVAE
 from tcat2m_jax.pipeline import Pipeline
-from tcat2m_jax.train.transformer_step import init_state, loss_fn_for, make_train_step
+from tcat2m_jax.train.state import init_state
+from tcat2m_jax.train.transformer_step import make_transformer_step
 
 OFFICIAL = {"pipeline_b32_196_s": 18.4, "mask_step_b64_s": 3.08, "res_step_b64_s": 3.49}
 TEXT_DIM = 512  # CLIP ViT-B/32, as the paper
@@ -78,8 +79,7 @@ def train_step_fn(config, stage, batch_size) -> tuple[Callable[[], None], float]
     model = build_stage_model(stage, config, TEXT_DIM, seed=0)
     tr = config.transformer_train
     model_def, state = init_state(model, tr)
-    loss_fn = loss_fn_for(stage, cond_drop_prob=0.1, unit_length=4)
-    step = make_train_step(model_def, loss_fn, tr)
+    step = make_transformer_step(model_def, stage, config, TEXT_DIM)
     n, q, k = config.data.max_motion_length // 4, config.vq.num_quantizers, config.vq.num_codes
     rng = np.random.default_rng(0)
     batch = {"codes": jnp.asarray(rng.integers(0, k, (batch_size, n, q)), jnp.int32),

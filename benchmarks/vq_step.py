@@ -19,7 +19,6 @@ Reference (issue 5): the official PyTorch step at batch 32 takes a median 1.75 s
 
 from __future__ import annotations
 
-import functools
 import itertools
 import json
 import statistics
@@ -34,8 +33,7 @@ import numpy as np
 from tcat2m_jax.config import Config, load_config
 from tcat2m_jax.nn.model_state import count_params
 from tcat2m_jax.nn.models import build_tokenizer
-from tcat2m_jax.train.vq_state import init_state
-from tcat2m_jax.train.vq_step import train_step
+from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 
 GIB = 1024**3
 
@@ -66,11 +64,10 @@ def build_case(config: Config) -> tuple[Callable[[], dict], dict]:
     back inside, as in training; each call blocks and returns the step's metrics), and its
     static facts: parameters, compile time, XLA's FLOP count and memory analysis."""
     model = build_tokenizer(config)
-    model_def, state = init_state(model, config)
+    model_def, state = init_vq_state(model, config)
     n_params = count_params(state.params)
     batch = jax.device_put(_batch(config))
-    step = jax.jit(functools.partial(train_step, model_def=model_def, config=config),
-                   donate_argnums=0)
+    step = make_vq_step(model_def, config)
     t0 = time.perf_counter()
     compiled = step.lower(state, batch).compile()
     compile_s = time.perf_counter() - t0

@@ -20,6 +20,23 @@ def _check(cond: bool, section: str, name: str, expected: str, value: Any) -> No
         raise ValueError(f"config {section}.{name}: expected {expected}, got {value!r}")
 
 
+def check_optimizer_fields(cfg: Any, section: str) -> None:
+    """The optimizer fields every training section has (`train/optimizer.py`), validated."""
+    _check(cfg.learning_rate > 0, section, "learning_rate", "> 0", cfg.learning_rate)
+    _check(cfg.warmup_steps >= 0, section, "warmup_steps", ">= 0", cfg.warmup_steps)
+    _check(list(cfg.lr_milestones) == sorted(cfg.lr_milestones)
+           and all(m >= 0 for m in cfg.lr_milestones), section, "lr_milestones",
+           "increasing steps >= 0", cfg.lr_milestones)
+    _check(0.0 < cfg.lr_gamma <= 1.0, section, "lr_gamma", "in (0, 1]", cfg.lr_gamma)
+    for name in ("adam_b1", "adam_b2"):
+        _check(0.0 <= getattr(cfg, name) < 1.0, section, name, "in [0, 1)", getattr(cfg, name))
+    _check(cfg.weight_decay is None or cfg.weight_decay >= 0, section, "weight_decay",
+           "None (Adam) or >= 0 (AdamW)", cfg.weight_decay)
+    for name in ("grad_clip_value", "grad_clip_norm"):
+        value = getattr(cfg, name)
+        _check(value is None or value > 0, section, name, "None (off) or > 0", value)
+
+
 @dataclass(frozen=True, kw_only=True)
 class DataConfig:
     """Dataset layout and clip filters (docs/design.md section 2)."""
@@ -159,10 +176,11 @@ class VQTrainConfig:
     warmup_steps: int = 2000
     lr_milestones: tuple[int, ...] = (150_000, 250_000)
     lr_gamma: float = 0.1
-    weight_decay: float = 0.0
+    weight_decay: float | None = 0.0  # AdamW without decay (None: Adam)
     adam_b1: float = 0.9
     adam_b2: float = 0.99
-    grad_clip_value: float = 0.1
+    grad_clip_value: float | None = 0.1  # per element, as the official clip_grad_value_
+    grad_clip_norm: float | None = None
     recon_weight: float = 1.0
     ric_weight: float = 0.5
     commit_weight: float = 0.02
@@ -177,16 +195,8 @@ class VQTrainConfig:
     def __post_init__(self):
         _check(self.batch_size >= 1, "vq_train", "batch_size", ">= 1", self.batch_size)
         _check(self.num_steps >= 1, "vq_train", "num_steps", ">= 1", self.num_steps)
-        _check(self.learning_rate > 0, "vq_train", "learning_rate", "> 0", self.learning_rate)
-        _check(self.warmup_steps >= 0, "vq_train", "warmup_steps", ">= 0", self.warmup_steps)
-        _check(list(self.lr_milestones) == sorted(self.lr_milestones)
-               and all(m >= 0 for m in self.lr_milestones), "vq_train", "lr_milestones",
-               "increasing steps >= 0", self.lr_milestones)
-        _check(0.0 < self.lr_gamma <= 1.0, "vq_train", "lr_gamma", "in (0, 1]", self.lr_gamma)
-        _check(self.grad_clip_value > 0, "vq_train", "grad_clip_value", "> 0",
-               self.grad_clip_value)
-        for name in ("recon_weight", "ric_weight", "commit_weight", "tcc_weight",
-                     "weight_decay"):
+        check_optimizer_fields(self, "vq_train")
+        for name in ("recon_weight", "ric_weight", "commit_weight", "tcc_weight"):
             _check(getattr(self, name) >= 0, "vq_train", name, ">= 0", getattr(self, name))
         for name in ("log_every", "checkpoint_every", "eval_every", "eval_windows",
                      "keep_checkpoints"):
@@ -227,13 +237,20 @@ class TransformerConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class TransformerTrainConfig:
+    """Masked / residual transformer and length estimator optimisation (the official recipe:
+    AdamW(0.9, 0.99), decay 1e-5, warm-up then x0.1 at the milestone, no clipping)."""
+
     batch_size: int = 64  # KIT: 32
     num_steps: int = 100_000
     learning_rate: float = 2e-4
     warmup_steps: int = 2000
     lr_milestones: tuple[int, ...] = (50_000,)
     lr_gamma: float = 0.1
-    weight_decay: float = 1e-5
+    weight_decay: float | None = 1e-5  # AdamW (None: Adam)
+    adam_b1: float = 0.9
+    adam_b2: float = 0.99
+    grad_clip_value: float | None = None
+    grad_clip_norm: float | None = None
     seed: int = 0
     log_every: int = 50
     checkpoint_every: int = 1000
@@ -241,7 +258,11 @@ class TransformerTrainConfig:
     keep_checkpoints: int = 3
 
     def __post_init__(self):
-        _check(self.batch_size >= 1, "transformer_train", "batch_size", ">= 1", self.batch_size)
+        for name in ("batch_size", "num_steps", "log_every", "checkpoint_every", "eval_every",
+                     "keep_checkpoints"):
+            _check(getattr(self, name) >= 1, "transformer_train", name, ">= 1",
+                   getattr(self, name))
+        check_optimizer_fields(self, "transformer_train")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -341,8 +362,15 @@ class EvaluatorConfig:
     movement_steps: int = 20_000
     num_steps: int = 50_000
     learning_rate: float = 1e-4
+    warmup_steps: int = 0  # constant rate
+    lr_milestones: tuple[int, ...] = ()
+    lr_gamma: float = 0.1
+    weight_decay: float | None = None  # Adam, as the official trainer
+    adam_b1: float = 0.9
+    adam_b2: float = 0.999
+    grad_clip_value: float | None = None
+    grad_clip_norm: float | None = 0.5
     margin: float = 10.0
-    grad_clip_norm: float = 0.5
     window_size: int = 64
     max_text_len: int = 20
     seed: int = 0
@@ -359,10 +387,8 @@ class EvaluatorConfig:
             _check(getattr(self, name) >= 1, "evaluator", name, ">= 1", getattr(self, name))
         _check(self.batch_size >= 2, "evaluator", "batch_size", ">= 2 (negatives are other "
                "pairs of the batch)", self.batch_size)
-        _check(self.learning_rate > 0, "evaluator", "learning_rate", "> 0", self.learning_rate)
+        check_optimizer_fields(self, "evaluator")
         _check(self.margin > 0, "evaluator", "margin", "> 0", self.margin)
-        _check(self.grad_clip_norm > 0, "evaluator", "grad_clip_norm", "> 0",
-               self.grad_clip_norm)
         _check(self.window_size >= 8 and self.window_size % 4 == 0, "evaluator", "window_size",
                "a multiple of 4, >= 8", self.window_size)
         _check(self.glove_dir is None or (isinstance(self.glove_dir, str)

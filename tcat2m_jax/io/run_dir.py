@@ -56,12 +56,15 @@ def run_config_dict(config: Config) -> dict[str, Any]:
 
 
 def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
-                          may_differ: Sequence[str] = ()) -> None:
+                          may_differ: Sequence[str] = (), defaults: dict[str, Any] | None = None
+                          ) -> None:
     """Write `workdir/config.json`, or check that an existing one matches `config_dict`.
 
     `may_differ` lists dotted fields (e.g. `"vq_train.num_steps"`) that a resumed run may change;
     the file is then updated to the new values. Any other difference raises `ValueError` naming
-    the fields, so a run is never silently resumed under another configuration.
+    the fields, so a run is never silently resumed under another configuration. `defaults`
+    (e.g. `Config().to_dict()`): a field the saved file lacks counts as its default there (a
+    file written before the field existed); the file is then rewritten with it.
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -73,7 +76,7 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e}); remove it or use another --workdir")\
                 from None
-        diffs = config_differences(old, new, ignore=may_differ)
+        diffs = config_differences(old, new, ignore=may_differ, defaults=defaults)
         if diffs:
             raise ValueError(
                 f"{path}: the run in {workdir} was started with a different config "
@@ -86,11 +89,13 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
     tmp.replace(path)
 
 
-def config_differences(a: dict[str, Any], b: dict[str, Any], *, ignore: Sequence[str] = ()
-                       ) -> list[tuple[str, Any, Any]]:
+def config_differences(a: dict[str, Any], b: dict[str, Any], *, ignore: Sequence[str] = (),
+                       defaults: dict[str, Any] | None = None) -> list[tuple[str, Any, Any]]:
     """`(dotted field, value in a, value in b)` for every field where two config dicts differ
-    (`"<missing>"` for a field one lacks), except the dotted fields in `ignore`."""
-    return [d for d in _diff(a, b) if d[0] not in ignore]
+    (`"<missing>"` for a field one lacks, unless `defaults` has it: then its default), except
+    the dotted fields in `ignore`."""
+    defaults = json.loads(json.dumps(defaults)) if defaults is not None else None
+    return [d for d in _diff(a, b, "", defaults) if d[0] not in ignore]
 
 
 def describe_differences(diffs: Sequence[tuple[str, Any, Any]], a: str, b: str, *,
@@ -101,14 +106,24 @@ def describe_differences(diffs: Sequence[tuple[str, Any, Any]], a: str, b: str, 
     return text + (f" (and {len(diffs) - limit} more)" if len(diffs) > limit else "")
 
 
-def _diff(a: Any, b: Any, prefix: str = "") -> list[tuple[str, Any, Any]]:
+_MISSING = "<missing>"
+
+
+def _diff(a: Any, b: Any, prefix: str, defaults: Any) -> list[tuple[str, Any, Any]]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
         for k in sorted(set(a) | set(b)):
             key = f"{prefix}.{k}" if prefix else str(k)
-            out += _diff(a.get(k, "<missing>"), b.get(k, "<missing>"), key)
+            default = defaults.get(k, _MISSING) if isinstance(defaults, dict) else _MISSING
+            out += _diff(a.get(k, default), b.get(k, default), key,
+                         None if default is _MISSING else default)
         return out
     return [] if a == b else [(prefix, a, b)]
+
+
+def config_defaults() -> dict[str, Any]:
+    """The default `Config` as a dict: what a config file written before a field existed has."""
+    return Config().to_dict()
 
 
 def read_run_config(run_dir: str | Path) -> Config:
@@ -140,7 +155,8 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
             raise ValueError(f"{stage} stage: {path} is not valid JSON ({e}); the stage is "
                              "damaged: train it again") from None
         saved = {k: v for k, v in saved.items() if k != "evaluator"}
-        diffs = config_differences(expected, saved, ignore=RESUMABLE_FIELDS)
+        diffs = config_differences(expected, saved, ignore=RESUMABLE_FIELDS,
+                                   defaults=config_defaults())
         if diffs:
             raise ValueError(
                 f"{run_dir / 'config.json'} and {path} (the config the {stage} stage was trained "

@@ -76,6 +76,7 @@ class Checkpointer:
                 f"this model and config build, or its files are damaged: a checkpoint of "
                 f"another config, one written before the parameter layout changed "
                 f"(feed-forward `linear2.weight` [out, in], attention `in_proj_kernel` [D, 3D], "
+                f"the one TrainState of every stage with its `extras`, "
                 f"December 2026), or a truncated file. Orbax: {first_line(err)}") from err
         return out["state"], dict(out["meta"] or {})
 

@@ -32,9 +32,15 @@ from tcat2m_jax.config import Config
 from tcat2m_jax.data.offline_vectors import caption_words, make_vectorizer, word_vectors_spec
 from tcat2m_jax.data.word_vectors import WordVectorizer
 from tcat2m_jax.eval.run_eval import to_evaluator_space
-from tcat2m_jax.io.run_dir import check_or_write_config, export_evaluator, load_evaluator_run
+from tcat2m_jax.io.run_dir import (
+    check_or_write_config,
+    config_defaults,
+    export_evaluator,
+    load_evaluator_run,
+)
 from tcat2m_jax.nn.model_state import count_params, merge_model
 from tcat2m_jax.train.loop import LoopOptions, train_loop
+from tcat2m_jax.train.step import eval_hook
 from tcat2m_jax.train.workdir_lock import stage_lock
 
 EVAL_SEED = 2468
@@ -100,27 +106,28 @@ def _load_splits(config: Config, data_dir: Path):
     return train, val
 
 
-def _match_eval_fn(model_def, val, vectorizer, mean, std, ev):
+def _match_eval_fn(model_def, val, vectorizer, mean, std, config: Config):
     """Validation R-precision (batches of min(B, clips), drop_last) and matching distance."""
     from tcat2m_jax.eval import metrics
-    from tcat2m_jax.train.evaluator_step import embed_fn
+    from tcat2m_jax.train.evaluator_step import embed_batch, evaluator_static
 
+    ev = config.evaluator
     bs = min(ev.batch_size, len(val))
     batches = [match_batch(b, val, vectorizer, mean, std, max_text_len=ev.max_text_len)
                for b in val.iter_batches(bs, seed=EVAL_SEED, drop_last=True)]
-    embed = embed_fn(model_def)
 
-    def eval_fn(state, step: int) -> dict[str, float]:
+    def reduce(outs) -> dict[str, float]:
         hits, dist, n = np.zeros(3), 0.0, 0
-        for b in batches:
-            text, motion = (np.asarray(x) for x in embed(state.params, state.model_state, b))
+        for o in outs:
+            text, motion = np.asarray(o["text"]), np.asarray(o["motion"])
             hits += metrics.r_precision(text, motion, top_k=3)
             dist += float(metrics.matching_score(text, motion))
             n += len(text)
         return {"top1": hits[0] / n, "top3": hits[2] / n, "matching_score": dist / n,
                 "batch": float(bs)}
 
-    return eval_fn
+    static = {"model_key": evaluator_static(config, vectorizer.dim)["model_key"]}
+    return eval_hook(embed_batch, batches, model_def=model_def, static=static, reduce=reduce)
 
 
 def train_evaluator(config: Config, *, data_dir, workdir, progress: bool = True
@@ -141,15 +148,16 @@ def _train_locked(config: Config, data_dir: Path, workdir: Path, progress: bool
         build_autoencoder,
         build_evaluator,
         evaluator_sizes,
-        init_state,
         make_match_step,
         make_movement_step,
     )
+    from tcat2m_jax.train.state import init_state
 
     ev = config.evaluator
     train, val = _load_splits(config, data_dir)
     root = workdir / "evaluator"
-    check_or_write_config(root, config.to_dict(), may_differ=RESUMABLE)
+    check_or_write_config(root, config.to_dict(), may_differ=RESUMABLE,
+                          defaults=config_defaults())
     spec = word_vectors_spec(config)
     vectorizer = make_vectorizer(spec, dataset_words(train, *([val] if val else [])))
     mean, std = evaluator_stats(train)
@@ -164,7 +172,7 @@ def _train_locked(config: Config, data_dir: Path, workdir: Path, progress: bool
         raw = train.denormalize(b)
         return {"motion": ((raw - mean[None, None]) / std[None, None]).astype(np.float32)}
 
-    ae_state, ae_summary = train_loop(state=ae_state, step_fn=make_movement_step(ae_def, ev),
+    ae_state, ae_summary = train_loop(state=ae_state, step_fn=make_movement_step(ae_def, config),
                                       batch_fn=movement_batch, workdir=root / "movement",
                                       options=_options(ev, ev.movement_steps, progress))
     if ae_summary["interrupted"]:
@@ -180,10 +188,12 @@ def _train_locked(config: Config, data_dir: Path, workdir: Path, progress: bool
         b = train.text_motion_batch(ev.seed, step, ev.batch_size)
         return match_batch(b, train, vectorizer, mean, std, max_text_len=ev.max_text_len)
 
-    eval_fn = None if val is None else _match_eval_fn(model_def, val, vectorizer, mean, std, ev)
-    state, summary = train_loop(state=state, step_fn=make_match_step(model_def, ev),
-                                batch_fn=batch_fn, workdir=root / "match",
-                                options=_options(ev, ev.num_steps, progress), eval_fn=eval_fn)
+    eval_fn = None if val is None else _match_eval_fn(model_def, val, vectorizer, mean, std,
+                                                      config)
+    match_step = make_match_step(model_def, config, vectorizer.dim)
+    state, summary = train_loop(state=state, step_fn=match_step, batch_fn=batch_fn,
+                                workdir=root / "match", eval_fn=eval_fn,
+                                options=_options(ev, ev.num_steps, progress))
     if summary["interrupted"]:
         return {**summary, "phase": "match", "workdir": str(workdir), "final_dir": None}
     final = export_evaluator(workdir, params=state.params, step=state.step, config=config,

@@ -2,17 +2,18 @@
 
     build_evaluator(config, dim_word, *, seed) -> T2MEvaluator  (sizes of config.evaluator)
     MovementAutoencoder(evaluator sizes)      the movement encoder + `nn.movement_decoder`
-    init_state(model, ev_config) -> (model_def, TransformerTrainState)
-    make_movement_step(model_def, ev_config) -> step(state, {"motion" [B, W, F]})
-    make_match_step(model_def, ev_config) -> step(state, batch)   batch below
-    embed_fn(model_def) -> jitted (params, batch) -> (text [B, D], motion [B, D])
+    init_state(model, config.evaluator) -> (model_def, TrainState)      (train/state.py)
+    make_movement_step(model_def, config) -> step(state, {"motion" [B, W, F]})
+    make_match_step(model_def, config, dim_word) -> step(state, batch)   batch below
+    embed_batch(state, batch, index, ...) -> {"text": [B, D], "motion": [B, D]} (validation)
 
 Phase 1 (`movement`): the movement encoder and a decoder reconstruct evaluator-normalised
 windows without the foot contacts (L1, as Guo et al.'s movement autoencoder). Phase 2
 (`match`): `T2MEvaluator` with the pre-trained movement encoder frozen (its output under
 `stop_gradient`, as the official trainer detaches it), text and motion encoders trained with
 `ops.evaluator_losses.matched_mismatched_loss`; the shift of the mismatched pairs is drawn
-from the step's key in [1, B - 1]. Optimiser: global-norm clipping then Adam. Keys are
+from the step's key in [1, B - 1]. Both phases use `train/step.py`'s step with the optimizer
+of the `evaluator` section (`train/optimizer.py`: global-norm clipping, then Adam). Keys are
 `fold_in(key, step)`. Phase-2 batches: `word_embs [B, S, W]`, `pos_onehot [B, S, 15]`,
 `cap_lens [B]`, `motions [B, T, F]` (evaluator-normalised, zero past the length),
 `lengths [B]` frames.
@@ -20,19 +21,19 @@ from the step's key in [1, B - 1]. Optimiser: global-norm clipping then Adam. Ke
 
 from __future__ import annotations
 
-import functools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 from flax import nnx
 
-from tcat2m_jax.config import Config, EvaluatorConfig
+from tcat2m_jax.config import Config
 from tcat2m_jax.nn.evaluator import MovementConvEncoder, T2MEvaluator
-from tcat2m_jax.nn.model_state import ModelDef, merge_model, split_model
+from tcat2m_jax.nn.model_state import ModelDef, merge_model
 from tcat2m_jax.nn.movement_decoder import MovementConvDecoder
 from tcat2m_jax.ops.evaluator_losses import matched_mismatched_loss
-from tcat2m_jax.train.transformer_step import TransformerTrainState
+from tcat2m_jax.train.state import TrainState
+from tcat2m_jax.train.step import make_train_step
 
 
 def evaluator_sizes(config: Config, dim_word: int) -> dict[str, int]:
@@ -66,39 +67,21 @@ def build_autoencoder(config: Config, *, seed: int = 0) -> MovementAutoencoder:
                                ev.dim_movement_latent, rngs=nnx.Rngs(seed))
 
 
-def make_optimizer(ev: EvaluatorConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(ev.grad_clip_norm), optax.adam(ev.learning_rate))
+def evaluator_static(config: Config, dim_word: int) -> dict[str, Any]:
+    """What the phase-2 objective reads: the margin, and the evaluator's sizes (its graph)."""
+    sizes = tuple(sorted(evaluator_sizes(config, dim_word).items()))
+    return {"margin": config.evaluator.margin, "model_key": sizes}
 
 
-def init_state(model: nnx.Module, ev: EvaluatorConfig
-               ) -> tuple[ModelDef, TransformerTrainState]:
-    model_def, params, model_state = split_model(model)
-    return model_def, TransformerTrainState(
-        params=params, model_state=model_state, opt_state=make_optimizer(ev).init(params),
-        step=jnp.zeros((), jnp.int32), key=jax.random.key_data(jax.random.key(ev.seed)))
-
-
-def _update(state: TransformerTrainState, loss_fn, ev: EvaluatorConfig):
-    key = jax.random.fold_in(jax.random.wrap_key_data(state.key), state.step)
-    (_, metrics), grads = jax.value_and_grad(lambda p: loss_fn(p, key), has_aux=True)(
-        state.params)
-    updates, opt_state = make_optimizer(ev).update(grads, state.opt_state, state.params)
-    params = optax.apply_updates(state.params, updates)
-    metrics = {**metrics, "grad_norm": optax.tree.norm(grads)}
-    return state._replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
-
-
-def movement_step(state: TransformerTrainState, batch: dict[str, jax.Array], *,
-                  model_def: ModelDef, ev: EvaluatorConfig):
-    """One autoencoder update; batch["motion"] [B, W, F] evaluator-normalised windows."""
+def movement_objective(params, state: TrainState, batch: dict[str, jax.Array], key, *,
+                       model_def: ModelDef, model_key: Any):
+    """Phase 1: L1 reconstruction of `batch["motion"] [B, W, F]` (evaluator-normalised)
+    without the foot contacts. `model_key`: the autoencoder's sizes (compile key only)."""
+    del key, model_key
     x = batch["motion"][..., :-4]
-
-    def loss_fn(params, key):
-        model = merge_model(model_def, params, state.model_state)
-        loss = jnp.mean(jnp.abs(model(x) - x))
-        return loss, {"loss": loss}
-
-    return _update(state, loss_fn, ev)
+    model = merge_model(model_def, params, state.model_state)
+    loss = jnp.mean(jnp.abs(model(x) - x))
+    return loss, ({"loss": loss}, state.extras)
 
 
 def _embeddings(model: T2MEvaluator, batch: dict[str, jax.Array], *, frozen_movement: bool):
@@ -110,36 +93,38 @@ def _embeddings(model: T2MEvaluator, batch: dict[str, jax.Array], *, frozen_move
     return text, motion
 
 
-def match_step(state: TransformerTrainState, batch: dict[str, jax.Array], *,
-               model_def: ModelDef, ev: EvaluatorConfig):
-    """One contrastive update of the text and motion encoders (movement encoder frozen)."""
+def match_objective(params, state: TrainState, batch: dict[str, jax.Array], key, *,
+                    model_def: ModelDef, margin: float, model_key: Any):
+    """Phase 2: the contrastive loss of the text and motion encoders (movement encoder frozen);
+    the shift of the mismatched pairs drawn from `key` in [1, B - 1]."""
+    del model_key
     b = batch["lengths"].shape[0]
-
-    def loss_fn(params, key):
-        model = merge_model(model_def, params, state.model_state)
-        text, motion = _embeddings(model, batch, frozen_movement=True)
-        shift = jax.random.randint(key, (), 1, b)
-        loss, pos, neg = matched_mismatched_loss(text, motion, shift, margin=ev.margin)
-        return loss, {"loss": loss, "loss_pos": pos, "loss_neg": neg}
-
-    return _update(state, loss_fn, ev)
+    model = merge_model(model_def, params, state.model_state)
+    text, motion = _embeddings(model, batch, frozen_movement=True)
+    shift = jax.random.randint(key, (), 1, b)
+    loss, pos, neg = matched_mismatched_loss(text, motion, shift, margin=margin)
+    return loss, ({"loss": loss, "loss_pos": pos, "loss_neg": neg}, state.extras)
 
 
-def make_movement_step(model_def: ModelDef, ev: EvaluatorConfig):
-    return jax.jit(functools.partial(movement_step, model_def=model_def, ev=ev),
-                   donate_argnums=(0,))
+def make_movement_step(model_def: ModelDef, config: Config):
+    """The jitted phase-1 step (`train/step.py`; optimizer: the `evaluator` section's)."""
+    ev = config.evaluator
+    sizes = (config.data.feature_dim, ev.dim_movement_enc_hidden, ev.dim_movement_latent)
+    return make_train_step(movement_objective, model_def=model_def, train=ev,
+                           static={"model_key": sizes})
 
 
-def make_match_step(model_def: ModelDef, ev: EvaluatorConfig):
-    return jax.jit(functools.partial(match_step, model_def=model_def, ev=ev),
-                   donate_argnums=(0,))
+def make_match_step(model_def: ModelDef, config: Config, dim_word: int):
+    """The jitted phase-2 step (`train/step.py`; optimizer: the `evaluator` section's)."""
+    return make_train_step(match_objective, model_def=model_def, train=config.evaluator,
+                           static=evaluator_static(config, dim_word))
 
 
-def embed_fn(model_def: ModelDef):
-    """Jitted `(params, model_state, batch) -> (text [B, D], motion [B, D])` embeddings."""
-
-    def embed(params, model_state, batch):
-        model = merge_model(model_def, params, model_state)
-        return _embeddings(model, batch, frozen_movement=False)
-
-    return jax.jit(embed)
+def embed_batch(state: TrainState, batch: dict[str, jax.Array], index, *, model_def: ModelDef,
+                model_key: Any) -> dict[str, jax.Array]:
+    """`{"text": [B, D], "motion": [B, D]}` embeddings of a phase-2 batch (`train/step.py`'s
+    evaluation hook; `index` unused, `model_key` the compile key only)."""
+    del index, model_key
+    model = merge_model(model_def, state.params, state.model_state)
+    text, motion = _embeddings(model, batch, frozen_movement=False)
+    return {"text": text, "motion": motion}

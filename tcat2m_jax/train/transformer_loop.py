@@ -27,13 +27,13 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import numpy as np
 
 from tcat2m_jax.config import Config
 from tcat2m_jax.io.final_dir import starts_from_final
 from tcat2m_jax.io.run_dir import (
     RESUMABLE_FIELDS,
     check_or_write_config,
+    config_defaults,
     export_stage,
     load_evaluator_run,
     load_stage,
@@ -46,13 +46,13 @@ from tcat2m_jax.nn.model_state import count_params, split_model
 from tcat2m_jax.nn.models import build_stage_model
 from tcat2m_jax.train.loop import options_from, train_loop
 from tcat2m_jax.train.sharding import check_batch_divisible, data_mesh, replicate, shard_batch
+from tcat2m_jax.train.state import TrainState, init_state
+from tcat2m_jax.train.step import eval_hook
 from tcat2m_jax.train.token_cache import TokenSet, cached_token_set
 from tcat2m_jax.train.transformer_step import (
-    TransformerTrainState,
-    eval_metrics,
-    init_state,
-    loss_fn_for,
-    make_train_step,
+    make_transformer_step,
+    transformer_batch_metrics,
+    transformer_static,
 )
 from tcat2m_jax.train.workdir_lock import stage_lock
 
@@ -100,48 +100,42 @@ def _train_stage(stage: str, config: Config, *, data_dir, workdir, progress: boo
 
 def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, progress: bool,
                   devices, evaluator_run) -> dict[str, Any]:
-    check_or_write_config(workdir, run_config_dict(config), may_differ=RESUMABLE_FIELDS)
+    check_or_write_config(workdir, run_config_dict(config), may_differ=RESUMABLE_FIELDS,
+                          defaults=config_defaults())
     tr = config.transformer_train
     mesh = data_mesh(devices)
     check_batch_divisible(tr.batch_size, mesh)
     train_set, val_set = _token_sets(config, data_dir, workdir)
 
-    model = build_stage_model(stage, config, train_set.text.shape[1], seed=tr.seed)
+    text_dim = train_set.text.shape[1]
+    model = build_stage_model(stage, config, text_dim, seed=tr.seed)
     model_def, state = init_state(model, tr)
     fine_tune = starts_from_final(workdir / stage)
     if fine_tune:  # the exported (or imported) module, a fresh optimizer
         _, params, model_state = split_model(load_stage(workdir, stage))
         state = state._replace(params=params, model_state=model_state)
     state = replicate(state, mesh)
-    loss_fn = loss_fn_for(stage, cond_drop_prob=config.transformer.cond_drop_prob,
-                          unit_length=config.data.unit_length)
-    step_fn = make_train_step(model_def, loss_fn, tr)
+    step_fn = make_transformer_step(model_def, stage, config, text_dim, mesh=mesh)
 
     def batch_fn(step: int) -> dict[str, jax.Array]:
         return shard_batch(train_set.batch(tr.seed, step, tr.batch_size), mesh)
 
     eval_fn = None
     if val_set is not None:
-        val_batches = [val_set.batch(EVAL_SEED, i, tr.batch_size)
-                       for i in range(max(1, -(-len(val_set) // tr.batch_size)))]
-        jitted_eval = jax.jit(lambda s, b, k: eval_metrics(s, b, k, model_def=model_def,
-                                                           loss_fn=loss_fn))
-
-        def eval_fn(state: TransformerTrainState, step: int) -> dict[str, float]:
-            outs = [jitted_eval(state, b, jax.random.key(EVAL_SEED + i))
-                    for i, b in enumerate(val_batches)]
-            outs = jax.device_get(outs)
-            return {k: float(np.mean([o[k] for o in outs])) for k in outs[0]}
+        val_items = [(val_set.batch(EVAL_SEED, i, tr.batch_size), jax.random.key(EVAL_SEED + i))
+                     for i in range(max(1, -(-len(val_set) // tr.batch_size)))]
+        eval_fn = eval_hook(transformer_batch_metrics, val_items, model_def=model_def,
+                            static=transformer_static(stage, config, text_dim))
 
     if evaluator_run is not None:
         eval_fn = _with_best_fid(stage, config, model_def, val_set, data_dir, workdir,
-                                 evaluator_run, eval_fn, text_dim=train_set.text.shape[1])
+                                 evaluator_run, eval_fn, text_dim=text_dim)
     stage_dir = workdir / stage
     state, summary = train_loop(state=state, step_fn=step_fn, batch_fn=batch_fn,
                                 workdir=stage_dir, options=options_from(tr, progress=progress),
                                 eval_fn=eval_fn)
     if not summary["interrupted"]:
-        _export(workdir, stage, state, config, text_dim=train_set.text.shape[1])
+        _export(workdir, stage, state, config, text_dim=text_dim)
     summary.update({"stage": stage, "workdir": str(workdir), "fine_tuned": fine_tune,
                     "final_dir": None if summary["interrupted"] else str(stage_dir / "final"),
                     "dataset": {"train_clips": len(train_set),
@@ -183,7 +177,7 @@ def train_length(config: Config, *, data_dir, workdir, **kwargs) -> dict[str, An
     return _train_stage("length", config, data_dir=data_dir, workdir=workdir, **kwargs)
 
 
-def _export(workdir: Path, stage: str, state: TransformerTrainState, config: Config, *,
+def _export(workdir: Path, stage: str, state: TrainState, config: Config, *,
             text_dim: int, directory: Path | None = None) -> Path:
     return export_stage(workdir, stage, params=state.params, model_state=state.model_state,
                         step=state.step, config=config, text_dim=text_dim, directory=directory)

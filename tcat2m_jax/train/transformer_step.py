@@ -1,6 +1,7 @@
-"""Training steps of the masked transformer, the residual transformer and the length estimator.
+"""Training stages of the masked transformer, the residual transformer and the length estimator.
 
-All three share one state layout and one step builder; only the loss differs:
+All three train with `train/step.py`'s step and `train/state.py`'s state (optimizer: the
+`transformer_train` section, `train/optimizer.py`); only the loss differs:
 
 - `mask_loss`: MaskGIT/BERT masking of the base-layer codes (`ops.masking.training_mask`:
   cosine schedule, at least one masked token, 10% random / 88% mask id / rest kept), condition
@@ -13,52 +14,29 @@ All three share one state layout and one step builder; only the loss differs:
 
 Batches (`token_cache.TokenSet.batch`): `codes [B, N, Q]` (-1 past the length), `lengths [B]`
 tokens, `cond [B, E]`, `frames [B]`. The step's keys are `fold_in(key, step)`.
+
+    make_transformer_step(model_def, stage, config, text_dim, mesh=None) -> step(state, batch)
+    transformer_batch_metrics(state, (batch, key), index, ...) -> validation loss / accuracy
 """
 
 from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
-from flax import nnx
 
-from tcat2m_jax.config import TransformerTrainConfig
-from tcat2m_jax.nn.model_state import ModelDef, merge_model, split_model
+from tcat2m_jax.config import Config
+from tcat2m_jax.nn.model_state import ModelDef, merge_model
 from tcat2m_jax.nn.models import STAGES
 from tcat2m_jax.ops.masking import lengths_to_mask, training_mask
 from tcat2m_jax.ops.transformer_losses import condition_drop, masked_cross_entropy, residual_layer
-from tcat2m_jax.train.schedules import learning_rate_schedule
+from tcat2m_jax.train.state import TrainState
+from tcat2m_jax.train.step import make_train_step
 
 Stage = str  # "mask" | "res" | "length"
-
-
-class TransformerTrainState(NamedTuple):
-    params: nnx.State
-    model_state: nnx.State
-    opt_state: optax.OptState
-    step: jax.Array  # int32 []
-    key: jax.Array  # uint32 raw key data
-
-
-def make_optimizer(train: TransformerTrainConfig) -> optax.GradientTransformation:
-    """AdamW (b1 0.9, b2 0.99) with warm-up and step decay, as the official transformer recipe."""
-    return optax.adamw(learning_rate_schedule(train), b1=0.9, b2=0.99,
-                       weight_decay=train.weight_decay)
-
-
-def init_state(model: nnx.Module, train: TransformerTrainConfig
-               ) -> tuple[ModelDef, TransformerTrainState]:
-    model_def, params, model_state = split_model(model)
-    state = TransformerTrainState(
-        params=params, model_state=model_state,
-        opt_state=make_optimizer(train).init(params),
-        step=jnp.zeros((), jnp.int32),
-        key=jax.random.key_data(jax.random.key(train.seed)))
-    return model_def, state
 
 
 def mask_loss(model, batch: dict[str, jax.Array], key: jax.Array, *, cond_drop_prob: float
@@ -112,35 +90,50 @@ def loss_fn_for(stage: Stage, *, cond_drop_prob: float, unit_length: int):
     return functools.partial(LOSSES[stage], cond_drop_prob=cond_drop_prob)
 
 
-def train_step(state: TransformerTrainState, batch: dict[str, jax.Array], *,
-               model_def: ModelDef, loss_fn, train: TransformerTrainConfig
-               ) -> tuple[TransformerTrainState, dict[str, jax.Array]]:
-    key = jax.random.fold_in(jax.random.wrap_key_data(state.key), state.step)
+def transformer_static(stage: Stage, config: Config, text_dim: int) -> dict[str, Any]:
+    """What the objective reads (with the optimizer's fields, the step's compile key):
+    the stage, its loss settings, and `model_key`, what the module's graph is a function of."""
+    if stage not in LOSSES:
+        raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
+    vq = config.vq
+    return {"stage": stage, "cond_drop_prob": config.transformer.cond_drop_prob,
+            "unit_length": config.data.unit_length,
+            "model_key": (config.transformer, vq.num_codes, vq.code_dim, vq.num_quantizers,
+                          int(text_dim))}
+
+
+def transformer_objective(params, state: TrainState, batch: dict[str, jax.Array],
+                          key: jax.Array, *, model_def: ModelDef, stage: Stage,
+                          cond_drop_prob: float, unit_length: int, model_key: Any):
+    """The objective of `train/step.py`: the stage's loss with dropout on (module docstring);
+    `key` split into the dropout streams' key and the loss's (masking, condition drop)."""
+    del model_key  # the compile key only
     k_model, k_loss = jax.random.split(key)
-
-    def objective(params):
-        model = merge_model(model_def, params, state.model_state, k_model)
-        model.train()
-        return loss_fn(model, batch, k_loss)
-
-    (_, metrics), grads = jax.value_and_grad(objective, has_aux=True)(state.params)
-    updates, opt_state = make_optimizer(train).update(grads, state.opt_state, state.params)
-    params = optax.apply_updates(state.params, updates)
-    metrics = {**metrics, "grad_norm": optax.tree.norm(grads),
-               "lr": learning_rate_schedule(train)(state.step)}
-    return state._replace(params=params, opt_state=opt_state, step=state.step + 1), metrics
+    model = merge_model(model_def, params, state.model_state, k_model)
+    model.train()
+    loss_fn = loss_fn_for(stage, cond_drop_prob=cond_drop_prob, unit_length=unit_length)
+    loss, metrics = loss_fn(model, batch, k_loss)
+    return loss, (metrics, state.extras)
 
 
-def eval_metrics(state: TransformerTrainState, batch: dict[str, jax.Array], key: jax.Array, *,
-                 model_def: ModelDef, loss_fn) -> dict[str, jax.Array]:
-    """Validation loss/accuracy with dropout off (the masking itself still drawn from `key`)."""
+def make_transformer_step(model_def: ModelDef, stage: Stage, config: Config, text_dim: int, *,
+                          mesh=None, donate: bool = True):
+    """`step(state, batch) -> (state, metrics)` of `stage`, jitted once (`train/step.py`);
+    with `mesh`, the state replicated and every batch array split over the `data` axis."""
+    return make_train_step(transformer_objective, model_def=model_def,
+                           train=config.transformer_train,
+                           static=transformer_static(stage, config, text_dim), mesh=mesh,
+                           donate=donate)
+
+
+def transformer_batch_metrics(state: TrainState, item, index, *, model_def: ModelDef,
+                              stage: Stage, cond_drop_prob: float, unit_length: int,
+                              model_key: Any) -> dict[str, jax.Array]:
+    """Validation loss/accuracy of one `item = (batch, key)` with dropout off (the masking
+    itself still drawn from the item's fixed key). `index` is unused."""
+    del index, model_key
+    batch, key = item
     model = merge_model(model_def, state.params, state.model_state)
     model.eval()
+    loss_fn = loss_fn_for(stage, cond_drop_prob=cond_drop_prob, unit_length=unit_length)
     return loss_fn(model, batch, key)[1]
-
-
-def make_train_step(model_def: ModelDef, loss_fn, train: TransformerTrainConfig, *,
-                    donate: bool = True):
-    """`step(state, batch) -> (state, metrics)`, jitted once with the state donated."""
-    step = functools.partial(train_step, model_def=model_def, loss_fn=loss_fn, train=train)
-    return jax.jit(step, donate_argnums=(0,) if donate else ())

@@ -3,7 +3,7 @@
 Run directory layout::
 
     W/config.json                 the run's Config (checked on resume)
-    W/vq/checkpoints/<step>/      orbax checkpoints of the VQTrainState (last N kept)
+    W/vq/checkpoints/<step>/      orbax checkpoints of the TrainState (last N kept)
     W/vq/metrics.jsonl            train/* every log_every steps, val/* every eval_every steps
     W/vq/tensorboard/             the same scalars as TensorBoard event files
     W/vq/final/                   the tokenizer alone (params, mean/std, codebooks) for
@@ -28,20 +28,18 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
 from tcat2m_jax.config import Config
 from tcat2m_jax.io.final_dir import starts_from_final
 from tcat2m_jax.io.run_dir import (
     RESUMABLE_FIELDS,
     check_or_write_config,
+    config_defaults,
     export_vq,
     load_vq,
     run_config_dict,
 )
-from tcat2m_jax.motion import feature_slices, recover_from_ric
-from tcat2m_jax.nn.model_state import ModelDef, count_params, merge_model, split_model
+from tcat2m_jax.nn.model_state import ModelDef, count_params, split_model
 from tcat2m_jax.nn.models import build_tokenizer
 from tcat2m_jax.train.loop import options_from, train_loop
 from tcat2m_jax.train.sharding import (
@@ -51,8 +49,8 @@ from tcat2m_jax.train.sharding import (
     replicated,
     shard_batch,
 )
-from tcat2m_jax.train.vq_state import VQTrainState, init_state
-from tcat2m_jax.train.vq_step import make_train_step, step_config
+from tcat2m_jax.train.step import eval_hook
+from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step, vq_batch_metrics
 from tcat2m_jax.train.workdir_lock import stage_lock
 
 EVAL_SEED = 1234  # the validation windows, fixed for the whole run
@@ -73,40 +71,6 @@ def _load_datasets(config: Config, data_dir: Path):
     return train, val
 
 
-_EVAL_CACHE: dict[Config, Any] = {}
-
-
-def eval_metrics_fn(model_def: ModelDef, config: Config):
-    """Jitted `(params, model_state, codebooks, motion [B, T, F]) -> dict of scalars`."""
-    config = step_config(config)
-    if config in _EVAL_CACHE:  # the graph is a function of the config: reuse the compilation
-        return _EVAL_CACHE[config]
-    joints = config.data.joints_num
-    groups = feature_slices(joints)
-
-    def metrics(params, model_state, codebooks, motion):
-        model = merge_model(model_def, params, model_state)
-        out = model(motion, codebooks, train=False)
-        recon = out["recon"]
-        mean = model.mean.get_value()[None, None, :]  # [1, 1, F]
-        std = model.std.get_value()[None, None, :]
-        j_rec = recover_from_ric(recon * std + mean, joints)  # [B, T, J, 3] metres
-        j_gt = recover_from_ric(motion * std + mean, joints)
-        err_global = jnp.linalg.norm(j_rec - j_gt, axis=-1)
-        err_local = jnp.linalg.norm((j_rec - j_rec[..., :1, :]) - (j_gt - j_gt[..., :1, :]),
-                                    axis=-1)  # root-aligned per frame
-        res = {"mpjpe_mm": 1000.0 * jnp.mean(err_local),
-               "mpjpe_global_mm": 1000.0 * jnp.mean(err_global),
-               "l1": jnp.mean(jnp.abs(recon - motion)),
-               "perplexity": out["perplexity"]}
-        for name, sl in groups.items():
-            res[f"l1_{name}"] = jnp.mean(jnp.abs(recon[..., sl] - motion[..., sl]))
-        return res
-
-    _EVAL_CACHE[config] = jitted = jax.jit(metrics)
-    return jitted
-
-
 def make_eval_fn(model_def: ModelDef, config: Config, dataset, *, mesh=None):
     """`eval_fn(state, step) -> dict` on fixed validation windows (see the module docstring)."""
     bs = config.vq_train.batch_size
@@ -114,14 +78,8 @@ def make_eval_fn(model_def: ModelDef, config: Config, dataset, *, mesh=None):
     batches = [dataset.vq_batch(EVAL_SEED, i, bs)["motion"] for i in range(n_batches)]
     if mesh is not None:
         batches = [shard_batch(b, mesh) for b in batches]
-    jitted = eval_metrics_fn(model_def, config)
-
-    def eval_fn(state: VQTrainState, step: int) -> dict[str, float]:
-        outs = [jitted(state.params, state.model_state, state.codebooks, b) for b in batches]
-        outs = jax.device_get(outs)
-        return {k: float(np.mean([o[k] for o in outs])) for k in outs[0]}
-
-    return eval_fn
+    return eval_hook(vq_batch_metrics, batches, model_def=model_def,
+                     static={"joints_num": config.data.joints_num})
 
 
 def train_vq(config: Config, *, data_dir: str | Path, workdir: str | Path,
@@ -141,20 +99,22 @@ def train_vq(config: Config, *, data_dir: str | Path, workdir: str | Path,
 
 def _train_vq(config: Config, data_dir: Path, workdir: Path, progress: bool, devices):
     train_ds, val_ds = _load_datasets(config, data_dir)
-    check_or_write_config(workdir, run_config_dict(config), may_differ=RESUMABLE_FIELDS)
+    check_or_write_config(workdir, run_config_dict(config), may_differ=RESUMABLE_FIELDS,
+                          defaults=config_defaults())
     mesh = data_mesh(devices)
     tr, tcc = config.vq_train, config.tcc
     check_batch_divisible(tr.batch_size, mesh)
 
     model = build_tokenizer(config, mean=train_ds.mean, std=train_ds.std)
-    model_def, state = init_state(model, config)
+    model_def, state = init_vq_state(model, config)
     fine_tune = starts_from_final(workdir / "vq")
     if fine_tune:  # the exported (or imported) tokenizer, its codebooks and mean/std
         trained, codebooks = load_vq(workdir)
         _, params, model_state = split_model(trained)
-        state = state._replace(params=params, model_state=model_state, codebooks=codebooks)
+        state = state._replace(params=params, model_state=model_state,
+                               extras={"codebooks": codebooks})
     state = replicate(state, mesh)
-    step_fn = make_train_step(model_def, config, mesh=mesh)
+    step_fn = make_vq_step(model_def, config, mesh=mesh)
     rep = replicated(mesh)
 
     def batch_fn(step: int) -> dict[str, jax.Array]:
@@ -176,7 +136,7 @@ def _train_vq(config: Config, data_dir: Path, workdir: Path, progress: bool, dev
                                 options=options_from(tr, progress=progress), eval_fn=eval_fn)
     if not summary["interrupted"]:
         export_vq(workdir, params=state.params, model_state=state.model_state,
-                  codebooks=state.codebooks, step=state.step, config=config)
+                  codebooks=state.extras["codebooks"], step=state.step, config=config)
     summary.update({
         "workdir": str(workdir), "fine_tuned": fine_tune,
         "final_dir": None if summary["interrupted"] else str(stage / "final"),

@@ -1,4 +1,4 @@
-"""The tokenizer's training step: loss of docs/design.md section 3, AdamW, EMA codebooks.
+"""The tokenizer's training stage: the loss of docs/design.md section 3, EMA codebooks.
 
     loss = recon_weight  * smooth_l1(m, KCB(m_hat))                       (after KCB)
          + ric_weight    * smooth_l1 on the ric slice [4 : 4 + 3 (J - 1)]
@@ -9,46 +9,67 @@ Cycles come from the sampler with the batch (`batch["cycles"] [P, L]`, indices i
 batch): same-category cycles (`tcc.layout == "category"`, the paper) or every ordered pair
 (`"all_pairs"`, the official code). Per step, from `fold_in(key, step)`: the quantization-dropout
 draw (`num_active`, traced, so no recompilation), the Gumbel code draws and the dropout masks.
-The EMA codebook update is the forward's returned `codebook_state`, stored in the new state.
+The EMA codebook update is the forward's returned `codebook_state`, kept in the state's
+`extras["codebooks"]` (never touched by the optimizer).
 
-`make_train_step(model_def, config)` jits the pure `train_step` once with the config static and
-the state donated; with a mesh, the batch is split over the `data` axis and the state replicated.
+    init_vq_state(model, config) -> (model_def, TrainState)    uninitialised codebooks
+    make_vq_step(model_def, config, mesh=None, donate=True) -> step(state, batch)
+    vq_batch_metrics(state, motion, index, *, model_def, joints_num) -> validation metrics
+
+The step is `train/step.py`'s, with this objective; its optimizer is `vq_train`'s
+(`train/optimizer.py`: value clipping 0.1, AdamW(0.9, 0.99)).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
+from dataclasses import dataclass
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import optax
 
-from tcat2m_jax.config import Config
+from tcat2m_jax.config import Config, DataConfig, TCCConfig, VQConfig
+from tcat2m_jax.motion import feature_slices, recover_from_ric
 from tcat2m_jax.nn.model_state import ModelDef, merge_model
 from tcat2m_jax.ops import losses
-from tcat2m_jax.ops.quantize import sample_num_active
+from tcat2m_jax.ops.quantize import ema_init, sample_num_active
 from tcat2m_jax.ops.tcc import alignment_loss
-from tcat2m_jax.train.schedules import learning_rate_schedule
-from tcat2m_jax.train.sharding import batch_sharded, replicated
-from tcat2m_jax.train.vq_state import VQTrainState, make_optimizer
+from tcat2m_jax.train.state import TrainState, init_state
+from tcat2m_jax.train.step import make_train_step
 
 
-def step_keys(state: VQTrainState) -> dict[str, jax.Array]:
-    """The keys of this step: `fold_in(key, step)` split into dropout / quantizer / model."""
-    key = jax.random.fold_in(jax.random.wrap_key_data(state.key), state.step)
-    k_drop, k_quant, k_model = jax.random.split(key, 3)
-    return {"quantize_dropout": k_drop, "quantize": k_quant, "model": k_model}
+@dataclass(frozen=True, kw_only=True)
+class LossWeights:
+    """The weights of the tokenizer's loss terms (`vq_train`'s)."""
+
+    recon_weight: float
+    ric_weight: float
+    commit_weight: float
+    tcc_weight: float
+
+    @classmethod
+    def of(cls, config: Config) -> LossWeights:
+        tr = config.vq_train
+        return cls(recon_weight=tr.recon_weight, ric_weight=tr.ric_weight,
+                   commit_weight=tr.commit_weight, tcc_weight=tr.tcc_weight)
+
+
+def init_vq_state(model, config: Config) -> tuple[ModelDef, TrainState]:
+    """A fresh state for the tokenizer `model` (uninitialised codebooks: the first step fills
+    them from its batch)."""
+    vq = config.vq
+    codebooks = ema_init(vq.num_quantizers, vq.num_codes, vq.code_dim)
+    return init_state(model, config.vq_train, extras={"codebooks": codebooks})
 
 
 def vq_loss(params, model_state, codebooks, motion, cycles, keys, num_active, *,
-            model_def: ModelDef, config: Config) -> tuple[jax.Array, dict[str, Any]]:
+            model_def: ModelDef, joints_num: int, tcc: TCCConfig, weights: LossWeights
+            ) -> tuple[jax.Array, dict[str, Any]]:
     """Total loss and its terms. `motion [B, T, F]` normalised; `cycles [P, L]` int."""
-    tr, tcc = config.vq_train, config.tcc
+    tr = weights
     model = merge_model(model_def, params, model_state, keys["model"])
     out = model(motion, codebooks, key=keys["quantize"], train=True, num_active=num_active)
-    rec = losses.reconstruction_loss(out["recon"], motion, joints_num=config.data.joints_num,
+    rec = losses.reconstruction_loss(out["recon"], motion, joints_num=joints_num,
                                      ric_weight=tr.ric_weight)
     terms = {"recon": rec["recon"], "ric": rec["ric"], "commit": out["commit_loss"]}
     if tr.tcc_weight > 0:
@@ -67,74 +88,71 @@ def vq_loss(params, model_state, codebooks, motion, cycles, keys, num_active, *,
     return total, aux
 
 
-def train_step(state: VQTrainState, batch: dict[str, jax.Array], *, model_def: ModelDef,
-               config: Config) -> tuple[VQTrainState, dict[str, jax.Array]]:
-    """One update. `batch`: `motion [B, T, F]` float32, `cycles [P, L]` int32."""
-    vq, tr = config.vq, config.vq_train
-    keys = step_keys(state)
-    num_active = sample_num_active(keys["quantize_dropout"], vq.num_quantizers,
-                                   vq.quantize_dropout_prob)
-    loss_fn = functools.partial(vq_loss, model_def=model_def, config=config)
-    (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(
-        state.params, state.model_state, state.codebooks, batch["motion"], batch["cycles"],
-        keys, num_active)
-    updates, opt_state = make_optimizer(tr).update(grads, state.opt_state, state.params)
-    params = optax.apply_updates(state.params, updates)
+def vq_objective(params, state: TrainState, batch: dict[str, jax.Array], key: jax.Array, *,
+                 model_def: ModelDef, data: DataConfig, vq: VQConfig, tcc: TCCConfig,
+                 weights: LossWeights):
+    """The objective of `train/step.py`: `batch` holds `motion [B, T, F]` float32 and
+    `cycles [P, L]` int32; `key` is split into dropout / quantizer / model keys."""
+    k_drop, k_quant, k_model = jax.random.split(key, 3)
+    keys = {"quantize_dropout": k_drop, "quantize": k_quant, "model": k_model}
+    num_active = sample_num_active(k_drop, vq.num_quantizers, vq.quantize_dropout_prob)
+    loss, aux = vq_loss(params, state.model_state, state.extras["codebooks"], batch["motion"],
+                        batch["cycles"], keys, num_active, model_def=model_def,
+                        joints_num=data.joints_num, tcc=tcc, weights=weights)
     codebooks = aux["codebook_state"]
     active = jnp.arange(vq.num_quantizers) < num_active
     n_active = jnp.maximum(num_active, 1).astype(jnp.float32)
     used = jnp.mean((aux["code_counts"] > 0).astype(jnp.float32), axis=-1)  # [Q]
     alive = jnp.mean((codebooks.code_count >= 1.0).astype(jnp.float32), axis=-1)  # [Q]
     metrics = {
-        "loss": loss,
         **aux["terms"],
         "perplexity": aux["perplexity"],
         "code_usage": jnp.sum(jnp.where(active, used, 0.0)) / n_active,
         "codes_alive": jnp.mean(alive),
         "num_active": num_active.astype(jnp.float32),
-        "grad_norm": optax.tree.norm(grads),
-        "lr": learning_rate_schedule(tr)(state.step),
     }
-    new_state = state._replace(params=params, opt_state=opt_state, codebooks=codebooks,
-                               step=state.step + 1)
-    return new_state, metrics
+    return loss, (metrics, {**state.extras, "codebooks": codebooks})
 
 
-_STEP_CACHE: dict[tuple, Any] = {}
-# Fields the loop reads but the step does not: equal steps for configs differing only there.
-_LOOP_ONLY = ("num_steps", "log_every", "checkpoint_every", "eval_every", "eval_windows",
-              "keep_checkpoints")
+def vq_static(config: Config) -> dict[str, Any]:
+    """What the objective reads of `config` (with the optimizer's fields, the step's compile
+    key: the tokenizer's graph is a function of `data` and `vq`)."""
+    return {"data": config.data, "vq": config.vq, "tcc": config.tcc,
+            "weights": LossWeights.of(config)}
 
 
-def step_config(config: Config) -> Config:
-    """The part of `config` the step reads (the jit cache key): `data`, `tcc`, `vq` and
-    `vq_train` without its loop-only fields; the other sections at their defaults."""
-    defaults = type(config.vq_train)()
-    vq_train = dataclasses.replace(config.vq_train,
-                                   **{k: getattr(defaults, k) for k in _LOOP_ONLY})
-    return Config(name="vq_step", data=config.data, tcc=config.tcc, vq=config.vq,
-                  vq_train=vq_train)
-
-
-def make_train_step(model_def: ModelDef, config: Config, *, mesh=None, donate: bool = True):
+def make_vq_step(model_def: ModelDef, config: Config, *, mesh=None, donate: bool = True):
     """`step(state, batch) -> (state, metrics)`, jitted once (config static, state donated).
 
     With `mesh` (`sharding.data_mesh()`), the state is replicated and `batch["motion"]` split
-    over the `data` axis (`batch["cycles"]` index the global batch and are replicated).
-    The jitted function is reused for an equal (config, mesh, donate): the model's graph is a
-    function of the config, and only the structure of `model_def.rng_template` is used, so a
-    second run in the same process (e.g. a resume) does not compile again.
-    """
-    config = step_config(config)
-    cache_key = (config, None if mesh is None else (tuple(d.id for d in mesh.devices.flat),
-                                                     mesh.axis_names), donate)
-    if cache_key in _STEP_CACHE:
-        return _STEP_CACHE[cache_key]
-    fn = functools.partial(train_step, model_def=model_def, config=config)
-    kwargs: dict[str, Any] = {"donate_argnums": (0,) if donate else ()}
-    if mesh is not None:
-        rep = replicated(mesh)
-        kwargs["in_shardings"] = (rep, {"motion": batch_sharded(mesh), "cycles": rep})
-        kwargs["out_shardings"] = (rep, rep)
-    _STEP_CACHE[cache_key] = jitted = jax.jit(fn, **kwargs)
-    return jitted
+    over the `data` axis (`batch["cycles"]` index the global batch and are replicated). Configs
+    that differ only in fields the step does not read (e.g. `num_steps`) share one compiled
+    step (`train/step.py`)."""
+    return make_train_step(vq_objective, model_def=model_def, train=config.vq_train,
+                           static=vq_static(config), mesh=mesh,
+                           layout={"motion": "split", "cycles": "replicated"}, donate=donate)
+
+
+def vq_batch_metrics(state: TrainState, motion: jax.Array, index, *, model_def: ModelDef,
+                     joints_num: int) -> dict[str, jax.Array]:
+    """Validation of one batch `motion [B, T, F]` (normalised), nearest codes, no dropout:
+    MPJPE in mm of the recovered joints, root-aligned per frame (`mpjpe_mm`) and global
+    (`mpjpe_global_mm`), L1 overall and per feature group, perplexity. `index` is unused."""
+    del index
+    model = merge_model(model_def, state.params, state.model_state)
+    out = model(motion, state.extras["codebooks"], train=False)
+    recon = out["recon"]
+    mean = model.mean.get_value()[None, None, :]  # [1, 1, F]
+    std = model.std.get_value()[None, None, :]
+    j_rec = recover_from_ric(recon * std + mean, joints_num)  # [B, T, J, 3] metres
+    j_gt = recover_from_ric(motion * std + mean, joints_num)
+    err_global = jnp.linalg.norm(j_rec - j_gt, axis=-1)
+    err_local = jnp.linalg.norm((j_rec - j_rec[..., :1, :]) - (j_gt - j_gt[..., :1, :]),
+                                axis=-1)  # root-aligned per frame
+    res = {"mpjpe_mm": 1000.0 * jnp.mean(err_local),
+           "mpjpe_global_mm": 1000.0 * jnp.mean(err_global),
+           "l1": jnp.mean(jnp.abs(recon - motion)),
+           "perplexity": out["perplexity"]}
+    for name, sl in feature_slices(joints_num).items():
+        res[f"l1_{name}"] = jnp.mean(jnp.abs(recon[..., sl] - motion[..., sl]))
+    return res

@@ -24,25 +24,24 @@ import jax, numpy as np
 from _micro import micro_config, random_batch
 from tcat2m_jax.train.sharding import data_mesh, replicate, replicated, shard_batch
 from tcat2m_jax.nn.models import build_tokenizer
-from tcat2m_jax.train.vq_state import init_state
-from tcat2m_jax.train.vq_step import make_train_step
+from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 assert len(jax.devices()) == 8, jax.devices()
 config = micro_config()
 out = {}
 for n in (1, 8):
     mesh = data_mesh(jax.devices()[:n])
-    model_def, state = init_state(build_tokenizer(config), config)
+    model_def, state = init_vq_state(build_tokenizer(config), config)
     state = replicate(state, mesh)
     batch = random_batch(config)
     batch = {"motion": shard_batch(batch["motion"], mesh),
              "cycles": jax.device_put(batch["cycles"], replicated(mesh))}
     assert len(batch["motion"].sharding.device_set) == n
-    step = make_train_step(model_def, config, mesh=mesh, donate=False)
+    step = make_vq_step(model_def, config, mesh=mesh, donate=False)
     before = [np.asarray(x) for x in jax.tree.leaves(state.params)]
     new, metrics = step(state, batch)
     out[f"loss{n}"] = np.asarray(metrics["loss"])
     out[f"lr{n}"] = np.asarray(metrics["lr"])
-    out[f"codebook{n}"] = np.asarray(new.codebooks.codebook)
+    out[f"codebook{n}"] = np.asarray(new.extras["codebooks"].codebook)
     for i, (x, x0) in enumerate(zip(jax.tree.leaves(new.params), before, strict=True)):
         out[f"update{n}_{i}"] = np.asarray(x) - x0
 np.savez(sys.argv[2], **out)

@@ -70,11 +70,11 @@ def test_outputs(reference, config):
     # The exported tokenizer is the last checkpoint's model (params and codebooks).
     from tcat2m_jax.nn.models import build_tokenizer
     from tcat2m_jax.train.checkpoint import Checkpointer
-    from tcat2m_jax.train.vq_state import init_state
+    from tcat2m_jax.train.vq_step import init_vq_state
 
-    _, like = init_state(build_tokenizer(config), config)
+    _, like = init_vq_state(build_tokenizer(config), config)
     _, state, _ = Checkpointer(work / "vq" / "checkpoints").restore_latest(like)
-    for a, b in zip(_final_params(work), jax.tree.leaves((state.params, state.codebooks)),
+    for a, b in zip(_final_params(work), jax.tree.leaves((state.params, state.extras["codebooks"])),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     motion = jax.ShapeDtypeStruct((1, 16, 263), np.float32)

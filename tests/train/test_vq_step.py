@@ -13,8 +13,7 @@ import pytest
 
 from tcat2m_jax.nn.models import build_tokenizer
 from tcat2m_jax.train.schedules import learning_rate_schedule
-from tcat2m_jax.train.vq_state import init_state
-from tcat2m_jax.train.vq_step import make_train_step
+from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _micro import micro_config, random_batch  # noqa: E402
@@ -23,9 +22,9 @@ from _micro import micro_config, random_batch  # noqa: E402
 @pytest.fixture(scope="module")
 def two_steps():
     config = micro_config(use_kcb=False)
-    model_def, state = init_state(build_tokenizer(config), config)
+    model_def, state = init_vq_state(build_tokenizer(config), config)
     params0 = jax.tree.map(np.asarray, state.params)
-    step = make_train_step(model_def, config)
+    step = make_vq_step(model_def, config)
     state, m1 = step(state, random_batch(config, 0))
     state, m2 = step(state, random_batch(config, 1))  # new data, same shapes
     return config, params0, state, jax.device_get(m1), jax.device_get(m2), step
@@ -51,8 +50,8 @@ def test_loss_is_the_weighted_sum_of_its_terms(two_steps):
 def test_state_advances(two_steps):
     config, params0, state, m1, m2, _ = two_steps
     assert int(state.step) == 2
-    assert bool(jnp.all(state.codebooks.initialized))  # first-batch init happened in step 1
-    assert float(jnp.abs(state.codebooks.codebook).sum()) > 0
+    assert bool(jnp.all(state.extras["codebooks"].initialized))  # filled by step 1's batch
+    assert float(jnp.abs(state.extras["codebooks"].codebook).sum()) > 0
     moved = [not np.array_equal(a, np.asarray(b))
              for a, b in zip(jax.tree.leaves(params0), jax.tree.leaves(state.params),
                              strict=True)]
@@ -63,8 +62,8 @@ def test_state_advances(two_steps):
 
 def test_bad_batch_shape_message(two_steps):
     config, *_ = two_steps
-    model_def, state = init_state(build_tokenizer(config), config)
-    step = make_train_step(model_def, config, donate=False)
+    model_def, state = init_vq_state(build_tokenizer(config), config)
+    step = make_vq_step(model_def, config, donate=False)
     batch = random_batch(config)
     batch["motion"] = batch["motion"][..., :100]
     with pytest.raises(ValueError, match=r"x: expected \[B, T, 263\]"):
