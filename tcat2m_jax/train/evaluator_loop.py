@@ -109,7 +109,7 @@ def _load_splits(config: Config, data_dir: Path):
 def _match_eval_fn(model_def, val, vectorizer, mean, std, config: Config):
     """Validation R-precision (batches of min(B, clips), drop_last) and matching distance."""
     from tcat2m_jax.eval import metrics
-    from tcat2m_jax.train.evaluator_step import embed_batch, evaluator_static
+    from tcat2m_jax.train.evaluator_step import embed_batch, evaluator_model_key
 
     ev = config.evaluator
     bs = min(ev.batch_size, len(val))
@@ -126,8 +126,8 @@ def _match_eval_fn(model_def, val, vectorizer, mean, std, config: Config):
         return {"top1": hits[0] / n, "top3": hits[2] / n, "matching_score": dist / n,
                 "batch": float(bs)}
 
-    static = {"model_key": evaluator_static(config, vectorizer.dim)["model_key"]}
-    return eval_hook(embed_batch, batches, model_def=model_def, static=static, reduce=reduce)
+    return eval_hook(embed_batch, batches, model_def=model_def,
+                     model_key=evaluator_model_key(config, vectorizer.dim), reduce=reduce)
 
 
 def train_evaluator(config: Config, *, data_dir, workdir, progress: bool = True

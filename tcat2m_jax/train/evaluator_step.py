@@ -21,8 +21,6 @@ of the `evaluator` section (`train/optimizer.py`: global-norm clipping, then Ada
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 from flax import nnx
@@ -67,17 +65,16 @@ def build_autoencoder(config: Config, *, seed: int = 0) -> MovementAutoencoder:
                                ev.dim_movement_latent, rngs=nnx.Rngs(seed))
 
 
-def evaluator_static(config: Config, dim_word: int) -> dict[str, Any]:
-    """What the phase-2 objective reads: the margin, and the evaluator's sizes (its graph)."""
-    sizes = tuple(sorted(evaluator_sizes(config, dim_word).items()))
-    return {"margin": config.evaluator.margin, "model_key": sizes}
+def evaluator_model_key(config: Config, dim_word: int) -> tuple:
+    """What the evaluator's graph is a function of (the compile caches' key): its sizes."""
+    return ("evaluator", *sorted(evaluator_sizes(config, dim_word).items()))
 
 
 def movement_objective(params, state: TrainState, batch: dict[str, jax.Array], key, *,
-                       model_def: ModelDef, model_key: Any):
+                       model_def: ModelDef):
     """Phase 1: L1 reconstruction of `batch["motion"] [B, W, F]` (evaluator-normalised)
-    without the foot contacts. `model_key`: the autoencoder's sizes (compile key only)."""
-    del key, model_key
+    without the foot contacts."""
+    del key
     x = batch["motion"][..., :-4]
     model = merge_model(model_def, params, state.model_state)
     loss = jnp.mean(jnp.abs(model(x) - x))
@@ -94,10 +91,9 @@ def _embeddings(model: T2MEvaluator, batch: dict[str, jax.Array], *, frozen_move
 
 
 def match_objective(params, state: TrainState, batch: dict[str, jax.Array], key, *,
-                    model_def: ModelDef, margin: float, model_key: Any):
+                    model_def: ModelDef, margin: float):
     """Phase 2: the contrastive loss of the text and motion encoders (movement encoder frozen);
     the shift of the mismatched pairs drawn from `key` in [1, B - 1]."""
-    del model_key
     b = batch["lengths"].shape[0]
     model = merge_model(model_def, params, state.model_state)
     text, motion = _embeddings(model, batch, frozen_movement=True)
@@ -109,22 +105,23 @@ def match_objective(params, state: TrainState, batch: dict[str, jax.Array], key,
 def make_movement_step(model_def: ModelDef, config: Config):
     """The jitted phase-1 step (`train/step.py`; optimizer: the `evaluator` section's)."""
     ev = config.evaluator
-    sizes = (config.data.feature_dim, ev.dim_movement_enc_hidden, ev.dim_movement_latent)
-    return make_train_step(movement_objective, model_def=model_def, train=ev,
-                           static={"model_key": sizes})
+    sizes = ("movement", config.data.feature_dim, ev.dim_movement_enc_hidden,
+             ev.dim_movement_latent)
+    return make_train_step(movement_objective, model_def=model_def, model_key=sizes, train=ev)
 
 
 def make_match_step(model_def: ModelDef, config: Config, dim_word: int):
     """The jitted phase-2 step (`train/step.py`; optimizer: the `evaluator` section's)."""
-    return make_train_step(match_objective, model_def=model_def, train=config.evaluator,
-                           static=evaluator_static(config, dim_word))
+    return make_train_step(match_objective, model_def=model_def,
+                           model_key=evaluator_model_key(config, dim_word),
+                           train=config.evaluator, static={"margin": config.evaluator.margin})
 
 
-def embed_batch(state: TrainState, batch: dict[str, jax.Array], index, *, model_def: ModelDef,
-                model_key: Any) -> dict[str, jax.Array]:
+def embed_batch(state: TrainState, batch: dict[str, jax.Array], index, *, model_def: ModelDef
+                ) -> dict[str, jax.Array]:
     """`{"text": [B, D], "motion": [B, D]}` embeddings of a phase-2 batch (`train/step.py`'s
-    evaluation hook; `index` unused, `model_key` the compile key only)."""
-    del index, model_key
+    evaluation hook; `index` unused)."""
+    del index
     model = merge_model(model_def, state.params, state.model_state)
     text, motion = _embeddings(model, batch, frozen_movement=False)
     return {"text": text, "motion": motion}

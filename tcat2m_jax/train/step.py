@@ -12,16 +12,16 @@ the new `state.extras` (e.g. the tokenizer's EMA codebooks; `state.extras` when 
 `make_train_step` jits it once (the objective and its `static` settings static, the state
 donated) and, with a mesh (`sharding.data_mesh()`), replicates the state and splits the batch
 over the `data` axis. `static` holds every setting the objective reads (hashable: config
-sections, numbers), and with the optimizer's settings, the mesh and the donation it is the key
+sections, numbers) and `model_key` what the module's graph is a function of (its config
+sections and sizes); with the optimizer's settings, the mesh and the donation they are the key
 of the compile cache: a second build with an equal key (a resumed run, another run of the same
-shapes in the process) gets the compiled step back. The model's graph must therefore be a
-function of `static`, which is what each stage's key says (its model's config sections and
-sizes).
+model in the process) gets the compiled step back, whatever fields of its config the step does
+not read (steps, logging) differ.
 
-`eval_hook(batch_metrics, batches, model_def=, static=)` is the evaluation every stage hands the
-loop: `eval_fn(state, step) -> {name: float}`, the jitted `batch_metrics(state, batch, index, *,
-model_def, **static)` over fixed batches (cached as the step is), reduced by their mean (or by
-`reduce`).
+`eval_hook(batch_metrics, batches, model_def=, model_key=, static=)` is the evaluation every
+stage hands the loop: `eval_fn(state, step) -> {name: float}`, the jitted `batch_metrics(state,
+batch, index, *, model_def, **static)` over fixed batches (cached as the step is), reduced by
+their mean (or by `reduce`).
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def _mesh_key(mesh) -> Hashable:
     return None if mesh is None else (tuple(d.id for d in mesh.devices.flat), mesh.axis_names)
 
 
-def make_train_step(objective: Callable, *, model_def: ModelDef, train: Any,
+def make_train_step(objective: Callable, *, model_def: ModelDef, model_key: Hashable, train: Any,
                     static: Mapping[str, Hashable] | Static = (), mesh=None,
                     layout: Mapping[str, str] | None = None, donate: bool = True):
     """`step(state, batch) -> (state, metrics)`, jitted once (module docstring).
@@ -80,8 +80,8 @@ def make_train_step(objective: Callable, *, model_def: ModelDef, train: Any,
     bad = [v for _, v in layout_key or () if v not in ("split", "replicated")]
     if bad:
         raise ValueError(f"layout: expected 'split' or 'replicated' per batch key, got {bad}")
-    cache_key = ("train", objective, static, optimizer_settings(train), _mesh_key(mesh),
-                 layout_key, donate)
+    cache_key = ("train", objective, model_key, static, optimizer_settings(train),
+                 _mesh_key(mesh), layout_key, donate)
     if cache_key in _COMPILED:
         return _COMPILED[cache_key]
     fn = functools.partial(train_step, objective=objective, model_def=model_def, train=train,
@@ -103,14 +103,14 @@ def mean_of_batches(outs: Sequence[Mapping[str, Any]]) -> dict[str, float]:
 
 
 def eval_hook(batch_metrics: Callable, batches: Sequence[Any], *, model_def: ModelDef,
-              static: Mapping[str, Hashable] | Static = (),
+              model_key: Hashable, static: Mapping[str, Hashable] | Static = (),
               reduce: Callable[[list], dict[str, float]] = mean_of_batches):
     """`eval_fn(state, step) -> dict` for the loop: `batch_metrics(state, batch, index, *,
     model_def, **static) -> {name: scalar}`, jitted once per (function, static) as the train
     step is, run over the fixed `batches` and reduced by `reduce` (default: each metric's
     mean over the batches)."""
     static = tuple(sorted(dict(static).items()))
-    cache_key = ("eval", batch_metrics, static)
+    cache_key = ("eval", batch_metrics, model_key, static)
     if cache_key not in _COMPILED:
         _COMPILED[cache_key] = jax.jit(functools.partial(batch_metrics, model_def=model_def,
                                                          **dict(static)))

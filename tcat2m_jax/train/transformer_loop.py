@@ -52,6 +52,7 @@ from tcat2m_jax.train.token_cache import TokenSet, cached_token_set
 from tcat2m_jax.train.transformer_step import (
     make_transformer_step,
     transformer_batch_metrics,
+    transformer_model_key,
     transformer_static,
 )
 from tcat2m_jax.train.workdir_lock import stage_lock
@@ -125,7 +126,8 @@ def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, pro
         val_items = [(val_set.batch(EVAL_SEED, i, tr.batch_size), jax.random.key(EVAL_SEED + i))
                      for i in range(max(1, -(-len(val_set) // tr.batch_size)))]
         eval_fn = eval_hook(transformer_batch_metrics, val_items, model_def=model_def,
-                            static=transformer_static(stage, config, text_dim))
+                            model_key=transformer_model_key(stage, config, text_dim),
+                            static=transformer_static(stage, config))
 
     if evaluator_run is not None:
         eval_fn = _with_best_fid(stage, config, model_def, val_set, data_dir, workdir,

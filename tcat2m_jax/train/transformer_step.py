@@ -90,24 +90,26 @@ def loss_fn_for(stage: Stage, *, cond_drop_prob: float, unit_length: int):
     return functools.partial(LOSSES[stage], cond_drop_prob=cond_drop_prob)
 
 
-def transformer_static(stage: Stage, config: Config, text_dim: int) -> dict[str, Any]:
-    """What the objective reads (with the optimizer's fields, the step's compile key):
-    the stage, its loss settings, and `model_key`, what the module's graph is a function of."""
+def transformer_static(stage: Stage, config: Config) -> dict[str, Any]:
+    """What the objective reads: the stage and its loss settings."""
     if stage not in LOSSES:
         raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
-    vq = config.vq
     return {"stage": stage, "cond_drop_prob": config.transformer.cond_drop_prob,
-            "unit_length": config.data.unit_length,
-            "model_key": (config.transformer, vq.num_codes, vq.code_dim, vq.num_quantizers,
-                          int(text_dim))}
+            "unit_length": config.data.unit_length}
+
+
+def transformer_model_key(stage: Stage, config: Config, text_dim: int) -> tuple:
+    """What the stage module's graph is a function of (the compile caches' key)."""
+    vq = config.vq
+    return (stage, config.transformer, vq.num_codes, vq.code_dim, vq.num_quantizers,
+            int(text_dim))
 
 
 def transformer_objective(params, state: TrainState, batch: dict[str, jax.Array],
                           key: jax.Array, *, model_def: ModelDef, stage: Stage,
-                          cond_drop_prob: float, unit_length: int, model_key: Any):
+                          cond_drop_prob: float, unit_length: int):
     """The objective of `train/step.py`: the stage's loss with dropout on (module docstring);
     `key` split into the dropout streams' key and the loss's (masking, condition drop)."""
-    del model_key  # the compile key only
     k_model, k_loss = jax.random.split(key)
     model = merge_model(model_def, params, state.model_state, k_model)
     model.train()
@@ -121,17 +123,17 @@ def make_transformer_step(model_def: ModelDef, stage: Stage, config: Config, tex
     """`step(state, batch) -> (state, metrics)` of `stage`, jitted once (`train/step.py`);
     with `mesh`, the state replicated and every batch array split over the `data` axis."""
     return make_train_step(transformer_objective, model_def=model_def,
+                           model_key=transformer_model_key(stage, config, text_dim),
                            train=config.transformer_train,
-                           static=transformer_static(stage, config, text_dim), mesh=mesh,
-                           donate=donate)
+                           static=transformer_static(stage, config), mesh=mesh, donate=donate)
 
 
 def transformer_batch_metrics(state: TrainState, item, index, *, model_def: ModelDef,
-                              stage: Stage, cond_drop_prob: float, unit_length: int,
-                              model_key: Any) -> dict[str, jax.Array]:
+                              stage: Stage, cond_drop_prob: float, unit_length: int
+                              ) -> dict[str, jax.Array]:
     """Validation loss/accuracy of one `item = (batch, key)` with dropout off (the masking
     itself still drawn from the item's fixed key). `index` is unused."""
-    del index, model_key
+    del index
     batch, key = item
     model = merge_model(model_def, state.params, state.model_state)
     model.eval()

@@ -50,7 +50,7 @@ from tcat2m_jax.train.sharding import (
     shard_batch,
 )
 from tcat2m_jax.train.step import eval_hook
-from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step, vq_batch_metrics
+from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step, vq_batch_metrics, vq_model_key
 from tcat2m_jax.train.workdir_lock import stage_lock
 
 EVAL_SEED = 1234  # the validation windows, fixed for the whole run
@@ -79,7 +79,7 @@ def make_eval_fn(model_def: ModelDef, config: Config, dataset, *, mesh=None):
     if mesh is not None:
         batches = [shard_batch(b, mesh) for b in batches]
     return eval_hook(vq_batch_metrics, batches, model_def=model_def,
-                     static={"joints_num": config.data.joints_num})
+                     model_key=vq_model_key(config), static={"joints_num": config.data.joints_num})
 
 
 def train_vq(config: Config, *, data_dir: str | Path, workdir: str | Path,

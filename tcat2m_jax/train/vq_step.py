@@ -15,6 +15,7 @@ The EMA codebook update is the forward's returned `codebook_state`, kept in the 
     init_vq_state(model, config) -> (model_def, TrainState)    uninitialised codebooks
     make_vq_step(model_def, config, mesh=None, donate=True) -> step(state, batch)
     vq_batch_metrics(state, motion, index, *, model_def, joints_num) -> validation metrics
+    vq_model_key(config): what the tokenizer's graph is a function of (compile caches)
 
 The step is `train/step.py`'s, with this objective; its optimizer is `vq_train`'s
 (`train/optimizer.py`: value clipping 0.1, AdamW(0.9, 0.99)).
@@ -115,10 +116,14 @@ def vq_objective(params, state: TrainState, batch: dict[str, jax.Array], key: ja
 
 
 def vq_static(config: Config) -> dict[str, Any]:
-    """What the objective reads of `config` (with the optimizer's fields, the step's compile
-    key: the tokenizer's graph is a function of `data` and `vq`)."""
+    """What the objective reads of `config`."""
     return {"data": config.data, "vq": config.vq, "tcc": config.tcc,
             "weights": LossWeights.of(config)}
+
+
+def vq_model_key(config: Config) -> tuple:
+    """What the tokenizer's graph is a function of (the compile caches' key, `train/step.py`)."""
+    return ("tokenizer", config.data, config.vq)
 
 
 def make_vq_step(model_def: ModelDef, config: Config, *, mesh=None, donate: bool = True):
@@ -128,8 +133,8 @@ def make_vq_step(model_def: ModelDef, config: Config, *, mesh=None, donate: bool
     over the `data` axis (`batch["cycles"]` index the global batch and are replicated). Configs
     that differ only in fields the step does not read (e.g. `num_steps`) share one compiled
     step (`train/step.py`)."""
-    return make_train_step(vq_objective, model_def=model_def, train=config.vq_train,
-                           static=vq_static(config), mesh=mesh,
+    return make_train_step(vq_objective, model_def=model_def, model_key=vq_model_key(config),
+                           train=config.vq_train, static=vq_static(config), mesh=mesh,
                            layout={"motion": "split", "cycles": "replicated"}, donate=donate)
 
 

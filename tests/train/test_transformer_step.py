@@ -26,6 +26,7 @@ from tcat2m_jax.train.step import make_train_step
 from tcat2m_jax.train.token_cache import TokenSet, cached_token_set
 from tcat2m_jax.train.transformer_step import (
     make_transformer_step,
+    transformer_model_key,
     transformer_objective,
     transformer_static,
 )
@@ -69,8 +70,9 @@ def test_second_step_does_not_recompile(stage):
     model_def, state = fresh(stage, config)
     chex.clear_trace_counter()  # counted per function, across the parametrised cases
     objective = chex.assert_max_traces(transformer_objective, n=1)  # a second trace fails
-    step = make_train_step(objective, model_def=model_def, train=config.transformer_train,
-                           static=transformer_static(stage, config, TEXT_DIM))
+    step = make_train_step(objective, model_def=model_def,
+                           model_key=transformer_model_key(stage, config, TEXT_DIM),
+                           train=config.transformer_train, static=transformer_static(stage, config))
     data = token_set(config)
     sched = learning_rate_schedule(config.transformer_train)
     for s in range(3):  # new batches, same shapes
