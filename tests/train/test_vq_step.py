@@ -71,15 +71,15 @@ def test_bad_batch_shape_message(two_steps):
 
 
 def test_two_tokenizers_get_their_own_step_and_evaluation():
-    """Equal loss settings, other widths: another compiled step and evaluation for each (the
-    compile caches are keyed by the model's graph, `vq_model_key`)."""
+    """Equal loss settings, another graph (the KCB off / on): another compiled step and
+    evaluation for each (the compile caches are keyed by the model's graph, `vq_model_key`)."""
     from tcat2m_jax.train.step import eval_hook
     from tcat2m_jax.train.vq_step import vq_batch_metrics, vq_model_key
 
     base = micro_config(use_kcb=False)
     motion = random_batch(base)["motion"][:2]
     steps = []
-    for config in (base, base.replace(vq={"width": 24})):
+    for config in (base, micro_config(use_kcb=True)):
         model_def, state = init_vq_state(build_tokenizer(config), config)
         steps.append(make_vq_step(model_def, config, donate=False))
         evaluate = eval_hook(vq_batch_metrics, [motion], model_def=model_def,
