@@ -11,8 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcat2m_jax.train.vq_state import build_model, init_state, learning_rate_schedule
-from tcat2m_jax.train.vq_step import make_train_step
+from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.train.schedules import learning_rate_schedule
+from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _micro import micro_config, random_batch  # noqa: E402
@@ -21,9 +22,9 @@ from _micro import micro_config, random_batch  # noqa: E402
 @pytest.fixture(scope="module")
 def two_steps():
     config = micro_config(use_kcb=False)
-    model_def, state = init_state(build_model(config), config)
+    model_def, state = init_vq_state(build_tokenizer(config), config)
     params0 = jax.tree.map(np.asarray, state.params)
-    step = make_train_step(model_def, config)
+    step = make_vq_step(model_def, config)
     state, m1 = step(state, random_batch(config, 0))
     state, m2 = step(state, random_batch(config, 1))  # new data, same shapes
     return config, params0, state, jax.device_get(m1), jax.device_get(m2), step
@@ -49,8 +50,8 @@ def test_loss_is_the_weighted_sum_of_its_terms(two_steps):
 def test_state_advances(two_steps):
     config, params0, state, m1, m2, _ = two_steps
     assert int(state.step) == 2
-    assert bool(jnp.all(state.codebooks.initialized))  # first-batch init happened in step 1
-    assert float(jnp.abs(state.codebooks.codebook).sum()) > 0
+    assert bool(jnp.all(state.extras["codebooks"].initialized))  # filled by step 1's batch
+    assert float(jnp.abs(state.extras["codebooks"].codebook).sum()) > 0
     moved = [not np.array_equal(a, np.asarray(b))
              for a, b in zip(jax.tree.leaves(params0), jax.tree.leaves(state.params),
                              strict=True)]
@@ -61,9 +62,30 @@ def test_state_advances(two_steps):
 
 def test_bad_batch_shape_message(two_steps):
     config, *_ = two_steps
-    model_def, state = init_state(build_model(config), config)
-    step = make_train_step(model_def, config, donate=False)
+    model_def, state = init_vq_state(build_tokenizer(config), config)
+    step = make_vq_step(model_def, config, donate=False)
     batch = random_batch(config)
     batch["motion"] = batch["motion"][..., :100]
     with pytest.raises(ValueError, match=r"x: expected \[B, T, 263\]"):
         step(state, batch)
+
+
+def test_two_tokenizers_get_their_own_step_and_evaluation():
+    """Equal loss settings, another graph (the KCB off / on): another compiled step and
+    evaluation for each (the compile caches are keyed by the model's graph, `vq_model_key`)."""
+    from tcat2m_jax.train.step import eval_hook
+    from tcat2m_jax.train.vq_step import vq_batch_metrics, vq_model_key
+
+    base = micro_config(use_kcb=False)
+    motion = random_batch(base)["motion"][:2]
+    steps = []
+    for config in (base, micro_config(use_kcb=True)):
+        model_def, state = init_vq_state(build_tokenizer(config), config)
+        steps.append(make_vq_step(model_def, config, donate=False))
+        evaluate = eval_hook(vq_batch_metrics, [motion], model_def=model_def,
+                             model_key=vq_model_key(config),
+                             static={"joints_num": config.data.joints_num})
+        assert np.isfinite(evaluate(state, 0)["mpjpe_mm"])
+    assert steps[0] is not steps[1]
+    assert make_vq_step(model_def, config.replace(vq_train={"num_steps": 99}),
+                        donate=False) is steps[1]  # a loop-only field: the same step
