@@ -1,4 +1,5 @@
-"""BVH / npy / json export: the BVH parses back, and its forward kinematics gives the joints."""
+"""BVH (frame 0 as rest pose, `rest="frame0"`) / npy / json export: the BVH parses back, and its
+forward kinematics gives the joints. The T-pose BVH: tests/io/test_bvh.py."""
 
 from __future__ import annotations
 
@@ -29,7 +30,8 @@ def _reorder(bvh: dict, skeleton: str) -> list[int]:
 @pytest.mark.parametrize("category", CATEGORIES)
 def test_bvh_round_trip_reproduces_synthetic_joints(category, tmp_path):
     joints = generate_clip(np.random.default_rng(2), category).joints[:40]
-    path = write_bvh(joints, tmp_path / f"{category}.bvh", skeleton="humanml3d", fps=20)
+    path = write_bvh(joints, tmp_path / f"{category}.bvh", skeleton="humanml3d", fps=20,
+                     rest="frame0")
     bvh = read_bvh(path)
     assert bvh["motion"].shape == (40, 6 + 3 * 21)
     assert bvh["frame_time"] == pytest.approx(0.05)
@@ -42,7 +44,7 @@ def test_bvh_round_trip_reproduces_synthetic_joints(category, tmp_path):
 def test_bvh_round_trip_on_real_humanml3d_joints(shared_data, tmp_path):
     # Real data: `new_joints/012314.npy` of the official HumanML3D release.
     joints = np.load(shared_data / "humanml3d" / "new_joints" / "012314.npy")[:60]
-    bvh = read_bvh(write_bvh(joints, tmp_path / "real.bvh"))
+    bvh = read_bvh(write_bvh(joints, tmp_path / "real.bvh", rest="frame0"))
     pos = bvh_forward_kinematics(bvh)[:, _reorder(bvh, "humanml3d")]
     np.testing.assert_allclose(pos, joints, atol=FK_TOL)
 
@@ -51,7 +53,7 @@ def test_bvh_hierarchy_follows_the_kinematic_tree(tmp_path):
     from tcat2m_jax.motion.skeleton import HUMANML3D
 
     joints = generate_clip(np.random.default_rng(0), "wave").joints[:5]
-    bvh = read_bvh(write_bvh(joints, tmp_path / "w.bvh"))
+    bvh = read_bvh(write_bvh(joints, tmp_path / "w.bvh", rest="frame0"))
     idx = _reorder(bvh, "humanml3d")
     for j, p in enumerate(HUMANML3D.parents):
         parent_in_file = bvh["parents"][idx[j]]
@@ -77,7 +79,8 @@ def test_bvh_kit_skeleton(tmp_path):
     rot = np.stack([np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
                     for a in ang])
     joints = np.einsum("tij,kj->tki", rot, rest) + np.arange(6)[:, None, None] * 20.0
-    bvh = read_bvh(write_bvh(joints, tmp_path / "kit.bvh", skeleton="kit", fps=12.5))
+    bvh = read_bvh(write_bvh(joints, tmp_path / "kit.bvh", skeleton="kit", fps=12.5,
+                              rest="frame0"))
     pos = bvh_forward_kinematics(bvh)[:, _reorder(bvh, "kit")]
     np.testing.assert_allclose(pos, joints, atol=1e-3)  # millimetres, 6 decimals
 
