@@ -1,0 +1,153 @@
+"""Every file format a motion can be written in, from one place (generate, edit, `tcat2m export`).
+
+    FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")
+    parse_formats("bvh,smpl") -> tuple of formats (ValueError naming an unknown one)
+    export_files(stem, formats) -> the paths `export_motion` writes for `stem`
+    export_motion(stem, joints=..., features=None, formats=..., skeleton=..., fps=...,
+                  text=None, body_model=None, clean_feet=True) -> index entry (dict)
+
+Files of a motion `STEM` (`OUT/PREFIXii_SLUG`, `io/outputs.py`):
+
+    npy   STEM.npy (features [T, F], when there are features) and STEM_joints.npy [T, J, 3]
+    bvh   STEM.bvh: T-pose rest, fitted bone lengths (`io/bvh.py`), feet cleaned
+    smpl  STEM_smpl.npz: AMASS-style SMPL parameters (`io/smpl_npz.py`, `motion/smpl_ik.py`)
+    mesh  STEM_mesh/frame_NNNN.obj per frame and STEM.glb (animated, skinned), needs a body model
+    gif / mp4 / json   the stick-figure animation (`io/render.py`), joints as JSON
+
+With features (a generated motion), `clean_feet=True` pins the feet from the model's contact
+channels (`motion/foot_cleanup.py`) before the bvh, smpl and mesh exports; the npy, gif and json
+files keep the motion as generated. With a body model (`motion/body_model.py`), the smpl and
+mesh exports fit its betas to the motion's bone lengths and its rest joints are the IK's rest;
+the entry then reports the fitted body's mean joint error against the joints.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tcat2m_jax.motion.skeleton import get_skeleton
+
+__all__ = ["FORMATS", "export_files", "export_motion", "parse_formats"]
+
+FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")
+
+
+def parse_formats(text) -> tuple[str, ...]:
+    """`"bvh,smpl"` (or a sequence) -> `("bvh", "smpl")`; ValueError naming an unknown one."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    out = []
+    for item in (i.strip().lower() for i in items):
+        if item not in FORMATS:
+            raise ValueError(f"export format {item!r}: expected some of {', '.join(FORMATS)}")
+        if item not in out:
+            out.append(item)
+    if not out:
+        raise ValueError(f"export formats: expected some of {', '.join(FORMATS)}")
+    return tuple(out)
+
+
+def export_files(stem, formats, *, features: bool = True) -> list[Path]:
+    """The files (and the mesh folder) that `export_motion` writes for `stem`."""
+    stem = str(stem)
+    names = {"npy": ([f"{stem}.npy"] if features else []) + [f"{stem}_joints.npy"],
+             "bvh": [f"{stem}.bvh"], "smpl": [f"{stem}_smpl.npz"],
+             "mesh": [f"{stem}_mesh", f"{stem}.glb"], "gif": [f"{stem}.gif"],
+             "mp4": [f"{stem}.mp4"], "json": [f"{stem}.json"]}
+    return [Path(n) for f in formats for n in names[f]]
+
+
+def _smpl_fit(joints: np.ndarray, body_model):
+    from tcat2m_jax.motion.body_model import fit_betas, rest_joints
+    from tcat2m_jax.motion.rest_pose import fit_bone_lengths
+    from tcat2m_jax.motion.skeleton import HUMANML3D
+    from tcat2m_jax.motion.smpl_ik import smpl_from_joints
+
+    if body_model is None:
+        return smpl_from_joints(joints), np.zeros(10)
+    betas = fit_betas(body_model, fit_bone_lengths(joints, HUMANML3D))
+    return smpl_from_joints(joints, np.asarray(rest_joints(body_model, betas))), betas
+
+
+def export_motion(stem, *, joints, formats, skeleton="humanml3d", fps: float = 20.0,
+                  features=None, text: str | None = None, body_model=None,
+                  clean_feet: bool = True, gender: str = "neutral") -> dict:
+    """Write the `formats` of one motion under `stem`; returns its index entry (see module)."""
+    skel = get_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
+    formats = parse_formats(formats)
+    joints = np.asarray(joints, dtype=np.float32)
+    if ("smpl" in formats or "mesh" in formats) and skel.name != "humanml3d":
+        raise ValueError(f"export smpl/mesh: needs HumanML3D (SMPL) joints, not {skel.name!r}")
+    if "mesh" in formats and body_model is None:
+        raise ValueError("export format 'mesh': needs an SMPL / SMPL-H / SMPL-X body model "
+                         "(.npz; --body-model)")
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    entry: dict = {"text": text, "frames": int(len(joints))}
+    animated = joints.astype(np.float64)
+    if features is not None and clean_feet and {"bvh", "smpl", "mesh"} & set(formats):
+        from tcat2m_jax.motion.foot_cleanup import clean_feet as pin_feet
+        from tcat2m_jax.motion.foot_cleanup import contacts_from_features
+
+        animated = pin_feet(animated, contacts_from_features(features, skel), skel)
+        entry["feet_cleaned"] = True
+    if "npy" in formats:
+        if features is not None:
+            np.save(f"{stem}.npy", np.asarray(features, np.float32))
+            entry["features"] = f"{stem}.npy"
+        np.save(f"{stem}_joints.npy", joints)
+        entry["joints"] = f"{stem}_joints.npy"
+    if "bvh" in formats:
+        from tcat2m_jax.io.bvh import write_bvh
+
+        entry["bvh"] = str(write_bvh(animated, f"{stem}.bvh", skeleton=skel, fps=fps))
+    for kind in ("gif", "mp4"):
+        if kind in formats:
+            from tcat2m_jax.io.render import render_animation
+
+            entry["animation" if kind == "gif" else "video"] = str(render_animation(
+                joints, f"{stem}.{kind}", fps=fps, skeleton=skel, title=text))
+    if "json" in formats:
+        from tcat2m_jax.io.export import write_json
+
+        entry["json"] = str(write_json(joints, f"{stem}.json", skeleton=skel, fps=fps,
+                                       text=text))
+    if "smpl" in formats or "mesh" in formats:
+        fit, betas = _smpl_fit(animated, body_model)
+        if "smpl" in formats:
+            from tcat2m_jax.io.smpl_npz import write_smpl_npz
+
+            entry["smpl"] = str(write_smpl_npz(f"{stem}_smpl.npz", fit.poses, fit.trans,
+                                               betas=betas, fps=fps, gender=gender))
+        if body_model is not None:
+            entry.update(_write_meshes(stem, fit, betas, body_model, animated, fps,
+                                       "mesh" in formats))
+    return entry
+
+
+def _write_meshes(stem: Path, fit, betas, model, joints, fps, meshes: bool) -> dict:
+    from scipy.spatial.transform import Rotation
+
+    from tcat2m_jax.io.mesh import write_glb, write_obj
+    from tcat2m_jax.motion.body_model import body_forward, rest_joints
+
+    poses = np.zeros((len(fit.poses), model.num_joints, 3))
+    poses[:, :22] = fit.poses[:, :22]
+    verts, body = body_forward(model, betas, poses, fit.trans)
+    err = float(np.linalg.norm(np.asarray(body)[:, :22] - joints, axis=-1).mean())
+    out = {"body_joint_error_m": err}
+    if not meshes:
+        return out
+    folder = Path(f"{stem}_mesh")
+    for t, v in enumerate(np.asarray(verts)):
+        write_obj(folder / f"frame_{t:04d}.obj", v, model.faces)
+    rest = np.asarray(rest_joints(model, betas))
+    shaped = np.asarray(body_forward(model, betas, np.zeros((1, model.num_joints, 3)),
+                                     -np.zeros((1, 3)))[0][0])
+    quats = Rotation.from_rotvec(poses.reshape(-1, 3)).as_quat().reshape(len(poses), -1, 4)
+    glb = write_glb(f"{stem}.glb", rest_verts=shaped, faces=model.faces,
+                    weights=np.asarray(model.weights), parents=model.parents, rest_joints=rest,
+                    rotations=quats, root=fit.trans + rest[0], fps=fps)
+    out.update(mesh=str(folder), glb=str(glb))
+    return out
