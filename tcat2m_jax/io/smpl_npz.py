@@ -46,7 +46,7 @@ def write_smpl_npz(path, poses, trans, *, betas, fps: float,
 
 
 def read_smpl_npz(path) -> dict:
-    """`{"poses" [T, 156], "trans", "betas", "mocap_framerate", "gender"}` of an AMASS-style file."""
+    """`{"poses" [T, 156], "trans", "betas", "mocap_framerate", "gender"}` of an AMASS file."""
     path = Path(path)
     with np.load(path, allow_pickle=False) as f:
         missing = [k for k in ("poses", "trans", "betas", "mocap_framerate") if k not in f.files]

@@ -2,7 +2,8 @@
 
     load_body_model(path) -> BodyModel
     rest_joints(model, betas [B]) -> [J, 3]
-    body_forward(model, betas [B], poses [T, J, 3], trans [T, 3]) -> (verts [T, V, 3], joints [T, J, 3])
+    body_forward(model, betas [B], poses [T, J, 3], trans [T, 3])
+        -> (verts [T, V, 3], joints [T, J, 3])
     fit_betas(model, bone_lengths [22], *, num_betas=10) -> [num_betas]
 
 The file is the licensed model converted to `.npz` (numbers only; a `.pkl` needs chumpy and is
@@ -131,7 +132,7 @@ def _chain(parents, rots: jax.Array, joints: jax.Array):
 
 
 def body_forward(model: BodyModel, betas, poses, trans):
-    """`(verts [T, V, 3], joints [T, J, 3])` of poses `[T, J, 3]` (axis-angle) and `trans [T, 3]`."""
+    """`(verts [T, V, 3], joints [T, J, 3])` of `poses [T, J, 3]` (axis-angle), `trans [T, 3]`."""
     poses = jnp.asarray(poses, jnp.float32)
     if poses.ndim != 3 or poses.shape[1:] != (model.num_joints, 3):
         raise ValueError(f"poses: expected shape [T, {model.num_joints}, 3], got "
