@@ -246,7 +246,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
         motions = pipe.generate(prompts, lengths, seed=args.seed, num_samples=args.num_samples,
                                 **settings)
     progress(f"writing {args.out}" + ("" if args.no_render else " (with GIF animations)"))
-    files = motions.save(args.out, render=not args.no_render, overwrite=args.overwrite)
+    files = motions.save(args.out, render=not args.no_render, overwrite=args.overwrite,
+                         formats=args.export, body_model=args.body_model)
     progress(None)
     _print_json(files)
     return 0
@@ -275,7 +276,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
                         **settings)
     progress(f"writing {args.out}")
     files = motions.save(args.out, render=not args.no_render, prefix="edit",
-                         overwrite=args.overwrite)
+                         overwrite=args.overwrite, formats=args.export,
+                         body_model=args.body_model)
     progress(None)
     _print_json(files)
     return 0
@@ -478,6 +480,30 @@ def build_parser() -> argparse.ArgumentParser:
                    help="most frequent actions kept, the rest is 'other' (110, as the paper)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     p.set_defaults(func=cmd_data_categories)
+    p = data_sub.add_parser("from-bvh", help="a folder of BVH motion capture -> a HumanML3D-"
+                                             "layout dataset (features, joints, Mean/Std)")
+    p.add_argument("src", type=Path, help="folder of .bvh files (and ID.txt captions)")
+    p.add_argument("--out", type=Path, required=True, help="output dataset directory")
+    p.add_argument("--fps", type=checks.finite_float, default=20.0, help="resample to (20)")
+    p.add_argument("--scale", type=checks.finite_float, default=None,
+                   help="metres per file unit (default: from the figure's height)")
+    p.set_defaults(func=cmd_data_from_bvh)
+
+    p = sub.add_parser("export", help="write a saved motion (features or joints .npy) as BVH, "
+                                      "SMPL parameters, meshes, GIF/MP4")
+    p.add_argument("motion", type=Path, help="[T, F] features or [T, J, 3] joints .npy")
+    p.add_argument("--to", type=_export_formats, required=True,
+                   help="comma-separated: " + ",".join(_FORMATS))
+    p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--skeleton", default="humanml3d", help="humanml3d (default) or kit")
+    p.add_argument("--fps", type=checks.finite_float, default=None,
+                   help="frames per second (default: the skeleton's)")
+    p.add_argument("--body-model", type=Path, default=None,
+                   help="SMPL / SMPL-H / SMPL-X model .npz (needed for mesh)")
+    p.add_argument("--no-clean-feet", action="store_true",
+                   help="keep the feet as they are (features only: the contact channels)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing files")
+    p.set_defaults(func=cmd_export)
 
     for name, func, helptext in (
         ("train-vq", cmd_train_vq, "train the TCaS-VQ-VAE tokenizer"),
@@ -538,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace files of an earlier run in --out (index.json is merged)")
     p.add_argument("--no-render", action="store_true", help="skip the GIF animations")
     _add_generation_flags(p)
+    _add_export_flags(p)
     p.set_defaults(func=cmd_generate)
 
     p = sub.add_parser("edit", help="regenerate a frame range of a motion from a prompt")
@@ -553,6 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace files of an earlier edit in --out (index.json is merged)")
     p.add_argument("--no-render", action="store_true", help="skip the GIF animation")
     _add_generation_flags(p)
+    _add_export_flags(p)
     p.set_defaults(func=cmd_edit)
 
     p = sub.add_parser("demo", help="the main job: synthetic data, tiny training, animations")
@@ -655,6 +683,70 @@ def _add_generation_flags(p: argparse.ArgumentParser) -> None:
                    help="fraction of the smallest logits filtered out before sampling (0.9)")
 
 
+_FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")  # io/motion_export.FORMATS
+
+
+def _export_formats(text: str) -> tuple[str, ...]:
+    from tcat2m_jax.io.motion_export import parse_formats
+
+    try:
+        return parse_formats(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _add_export_flags(p: argparse.ArgumentParser) -> None:
+    """`--export` / `--body-model` of generate and edit (`io/motion_export.py`)."""
+    g = p.add_argument_group("export (default: npy, gif and bvh)")
+    g.add_argument("--export", type=_export_formats, default=None,
+                   help="comma-separated formats: " + ",".join(_FORMATS))
+    g.add_argument("--body-model", type=Path, default=None,
+                   help="SMPL / SMPL-H / SMPL-X model .npz for --export mesh")
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tcat2m_jax.io.motion_export import export_files, export_motion
+    from tcat2m_jax.io.outputs import check_output_dir, check_outputs
+    from tcat2m_jax.motion import get_skeleton, recover_from_ric
+
+    skeleton = get_skeleton(args.skeleton)
+    data = checks.float_array(args.motion, "MOTION")
+    features = None
+    if data.ndim == 2 and data.shape[1] == skeleton.feature_dim:
+        features = data.astype(np.float32)
+        data = np.asarray(recover_from_ric(features, skeleton.joints_num))
+    elif data.shape[1:] != (skeleton.joints_num, 3):
+        raise CLIError(f"MOTION {args.motion}: expected [T, {skeleton.feature_dim}] features or "
+                       f"[T, {skeleton.joints_num}, 3] joints, got shape {data.shape}")
+    if "mesh" in args.to and args.body_model is None:
+        raise CLIError("--to mesh: needs --body-model MODEL.npz (SMPL / SMPL-H / SMPL-X)")
+    body = None
+    if args.body_model is not None:
+        from tcat2m_jax.motion.body_model import load_body_model
+
+        body = load_body_model(args.body_model)
+    out = check_output_dir(args.out, name="--out")
+    stem = out / args.motion.stem
+    check_outputs(export_files(stem, args.to, features=features is not None), name="--out",
+                  overwrite=args.overwrite)
+    entry = export_motion(stem, joints=data, features=features, formats=args.to,
+                          skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
+                          clean_feet=not args.no_clean_feet)
+    _print_json(entry)
+    return 0
+
+
+def cmd_data_from_bvh(args: argparse.Namespace) -> int:
+    from tcat2m_jax.io.bvh_dataset import bvh_folder_to_dataset
+
+    if not args.src.is_dir():
+        raise CLIError(f"SRC {args.src}: folder not found")
+    _print_json(bvh_folder_to_dataset(args.src, args.out, fps=args.fps, scale=args.scale))
+    return 0
+
+
 # The last line of each command's --help.
 EXAMPLES = {
     "generate": 'tcat2m generate "a person walks forward then turns left" --run runs/demo/run '
@@ -669,6 +761,7 @@ EXAMPLES = {
     "train-res": "tcat2m train-res --config tiny --data data/synth --workdir runs/x",
     "train-length": "tcat2m train-length --config tiny --data data/synth --workdir runs/x",
     "data": "tcat2m data synth --out data/synth --clips-per-category 24",
+    "export": "tcat2m export out/sample00_a_person_walks.npy --to bvh,smpl --out export/",
     "import-official": "tcat2m import-official checkpoints/ --dataset humanml3d "
                        "--clip ~/.cache/clip/ViT-B-32.pt --out runs/official-t2m",
 }

@@ -55,14 +55,17 @@ class Motions:
         return self.features[i, :n], self.joints[i, :n]
 
     def save(self, out_dir: str | Path, *, render: bool = True, bvh: bool = True,
-             prefix: str = "sample", overwrite: bool = False) -> list[dict[str, str]]:
+             prefix: str = "sample", overwrite: bool = False, formats=None,
+             body_model=None) -> list[dict[str, str]]:
         """Write `PREFIXii_SLUG.npy` (features), `_joints.npy`, `.gif`, `.bvh` and merge their
         entries into `index.json` (`io/outputs.py`); returns the entries written now.
 
-        FileExistsError before anything is written when one of the files exists, unless
-        `overwrite`."""
+        `formats` (e.g. `"bvh,smpl,mesh,gif,mp4,npy"`, `io/motion_export.py`) replaces the
+        `render` / `bvh` switches; `body_model` (a path to an SMPL-family `.npz` or a loaded
+        `BodyModel`) is needed for "mesh". FileExistsError before anything is written when one
+        of the files exists, unless `overwrite`."""
+        from tcat2m_jax.io.motion_export import export_files, export_motion, parse_formats
         from tcat2m_jax.io.outputs import (
-            bundle_files,
             check_output_dir,
             check_outputs,
             merge_index,
@@ -70,31 +73,27 @@ class Motions:
             sample_stem,
         )
 
+        if formats is None:
+            formats = ("npy",) + ("gif",) * render + ("bvh",) * bvh
+        formats = parse_formats(formats)
+        if isinstance(body_model, (str, Path)):
+            from tcat2m_jax.motion.body_model import load_body_model
+
+            body_model = load_body_model(body_model)
+        if "mesh" in formats and body_model is None:
+            raise ValueError("formats 'mesh': needs body_model (an SMPL / SMPL-H / SMPL-X .npz)")
         out = check_output_dir(out_dir)
-        check_outputs(bundle_files(out, self.texts, prefix=prefix, render=render, bvh=bvh),
+        stems = [sample_stem(out, prefix, i, text) for i, text in enumerate(self.texts)]
+        check_outputs([f for stem in stems for f in export_files(stem, formats)],
                       overwrite=overwrite)
         read_index(out)  # a damaged index is refused before anything is written
         out.mkdir(parents=True, exist_ok=True)
         written = []
-        for i, text in enumerate(self.texts):
-            stem = sample_stem(out, prefix, i, text)
+        for i, (text, stem) in enumerate(zip(self.texts, stems, strict=True)):
             features, joints = self.motion(i)
-            files = {"text": text, "frames": int(self.lengths[i])}
-            np.save(f"{stem}.npy", features.astype(np.float32))
-            np.save(f"{stem}_joints.npy", joints.astype(np.float32))
-            files.update(features=f"{stem}.npy", joints=f"{stem}_joints.npy")
-            if render:
-                from tcat2m_jax.io.render import render_animation
-
-                render_animation(joints, f"{stem}.gif", fps=self.fps, skeleton=self.skeleton,
-                                 title=text)
-                files["animation"] = f"{stem}.gif"
-            if bvh:
-                from tcat2m_jax.io.export import write_bvh
-
-                write_bvh(joints, f"{stem}.bvh", skeleton=self.skeleton, fps=self.fps)
-                files["bvh"] = f"{stem}.bvh"
-            written.append(files)
+            written.append(export_motion(stem, joints=joints, features=features,
+                                         formats=formats, skeleton=self.skeleton, fps=self.fps,
+                                         text=text, body_model=body_model))
         merge_index(out, written)
         return written
 

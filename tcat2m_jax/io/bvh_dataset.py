@@ -1,0 +1,120 @@
+"""A folder of a user's BVH motion capture -> a dataset in the HumanML3D layout, to train on.
+
+    bvh_joints(path, *, fps=20, scale=None) -> [T, 22, 3] metres, y up, at `fps`
+    bvh_folder_to_dataset(src, out, *, fps=20, scale=None) -> report (dict)
+
+Joints are found by name (`io/bone_names.humanml3d_index`: SMPL names, Mixamo's `mixamorig:*`,
+Blender Rigify's, CMU's `Hips / LeftUpLeg / ...`); a file lacking one of the 22 joints is
+skipped with its reason. Positions come from the file's forward kinematics
+(`io/bvh.bvh_forward_kinematics`), are resampled linearly to `fps`, and scaled to metres: `scale`
+given, or guessed from the figure's height (a standing body 1-2.5 units tall is metres, 100-250
+centimetres, 1000-2500 millimetres; 40-100 inches). The layout:
+
+    OUT/new_joint_vecs/ID.npy   features [T-1, 263] (`motion.extract_features`, HumanML3D's steps)
+    OUT/new_joints/ID.npy       joints [T-1, 22, 3] recovered from the features
+    OUT/texts/ID.txt            copied from SRC/ID.txt where there is one (caption lines)
+    OUT/Mean.npy, Std.npy       over all clips (`data.synthetic.normalization_stats`)
+    OUT/all.txt, train.txt      every clip (move ids to val.txt / test.txt as you like)
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from tcat2m_jax.io.bone_names import humanml3d_index
+from tcat2m_jax.io.bvh import bvh_forward_kinematics, read_bvh
+
+__all__ = ["bvh_folder_to_dataset", "bvh_joints"]
+
+_HEIGHT_UNITS = ((0.8, 2.6, 1.0), (40.0, 100.0, 0.0254), (80.0, 260.0, 0.01),
+                 (800.0, 2600.0, 0.001))  # (lowest, highest figure height, metres per unit)
+
+
+def _guess_scale(joints: np.ndarray, path: Path) -> float:
+    height = float(np.ptp(joints[0, :, 1]))
+    for lo, hi, metres in _HEIGHT_UNITS:
+        if lo <= height <= hi:
+            return metres
+    raise ValueError(f"{path}: cannot tell the units from the figure's height {height:.3g} "
+                     "(expected metres, inches, centimetres or millimetres); pass --scale")
+
+
+def _resample(joints: np.ndarray, src_fps: float, fps: float) -> np.ndarray:
+    t_src = np.arange(len(joints)) / src_fps
+    t_new = np.arange(0.0, t_src[-1] + 1e-9, 1.0 / fps)
+    idx = np.clip(np.searchsorted(t_src, t_new, side="right") - 1, 0, len(joints) - 2)
+    w = ((t_new - t_src[idx]) * src_fps)[:, None, None]
+    return joints[idx] * (1 - w) + joints[idx + 1] * w
+
+
+def bvh_joints(path, *, fps: float = 20.0, scale: float | None = None) -> np.ndarray:
+    """The 22 HumanML3D joints `[T, 22, 3]` (metres, y up, `fps`) of a BVH file (see module)."""
+    path = Path(path)
+    bvh = read_bvh(path)
+    found: dict[int, int] = {}
+    for i, name in enumerate(bvh["names"]):
+        j = humanml3d_index(name)
+        if j is not None and j not in found:
+            found[j] = i
+    missing = [j for j in range(22) if j not in found]
+    if missing:
+        from tcat2m_jax.io.bone_names import JOINT_NAMES
+
+        names = [JOINT_NAMES["humanml3d"][j] for j in missing]
+        raise ValueError(f"{path}: no joint for {names} (names of SMPL, Mixamo, Rigify or CMU "
+                         "expected)")
+    if len(bvh["motion"]) < 2 or not bvh["frame_time"] > 0:
+        raise ValueError(f"{path}: expected >= 2 frames and a positive Frame Time")
+    joints = bvh_forward_kinematics(bvh)[:, [found[j] for j in range(22)]]
+    metres = scale if scale is not None else _guess_scale(joints, path)
+    return _resample(joints * metres, 1.0 / bvh["frame_time"], fps)
+
+
+def bvh_folder_to_dataset(src, out, *, fps: float = 20.0, scale: float | None = None) -> dict:
+    """Convert every `SRC/*.bvh` (see the module); returns `{"clips", "skipped": {file: why}}`."""
+    import jax
+
+    from tcat2m_jax.data.synthetic import normalization_stats
+    from tcat2m_jax.motion import extract_features, recover_from_ric
+    from tcat2m_jax.motion.skeleton import HUMANML3D
+
+    src, out = Path(src), Path(out)
+    files = sorted(src.glob("*.bvh"))
+    if not files:
+        raise FileNotFoundError(f"{src}: no .bvh files")
+    extract = jax.jit(lambda j: extract_features(j, HUMANML3D))
+    recover = jax.jit(lambda f: recover_from_ric(f, 22))
+    for sub in ("new_joint_vecs", "new_joints", "texts"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    ids, feats, skipped = [], [], {}
+    for path in files:
+        try:
+            joints = bvh_joints(path, fps=fps, scale=scale)
+        except ValueError as e:
+            skipped[path.name] = str(e)
+            continue
+        if len(joints) < 3:
+            skipped[path.name] = f"{path}: fewer than 3 frames at {fps} fps"
+            continue
+        f = np.asarray(extract(joints.astype(np.float32)))
+        np.save(out / "new_joint_vecs" / f"{path.stem}.npy", f)
+        np.save(out / "new_joints" / f"{path.stem}.npy", np.asarray(recover(f)))
+        caption = path.with_suffix(".txt")
+        if caption.is_file():
+            shutil.copyfile(caption, out / "texts" / f"{path.stem}.txt")
+        ids.append(path.stem)
+        feats.append(f)
+    if not ids:
+        raise ValueError(f"{src}: no usable .bvh file ({len(skipped)} skipped: "
+                         f"{next(iter(skipped.values()))})")
+    mean, std = normalization_stats(feats, 22)
+    np.save(out / "Mean.npy", mean)
+    np.save(out / "Std.npy", std)
+    for split in ("all", "train"):
+        (out / f"{split}.txt").write_text("\n".join(ids) + "\n")
+    return {"out": str(out), "clips": len(ids), "frames": int(sum(len(f) for f in feats)),
+            "captions": sum((out / "texts" / f"{i}.txt").is_file() for i in ids),
+            "skipped": skipped}
