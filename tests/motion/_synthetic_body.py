@@ -54,3 +54,53 @@ def write_synthetic_body(path: Path, *, seed: int = 0, per_joint: int = 12) -> P
              posedirs=rng.normal(0.0, 0.002, (len(owner), 3, 207)), J_regressor=regressor,
              weights=weights, kintree_table=kintree, f=faces)
     return path
+
+
+def write_tube_body(path: Path, *, sides: int = 10, rings: int = 6, radius: float = 0.045) -> Path:
+    """The same layout with a body-like surface for pictures: a closed-ish tube around every bone
+    (rings along it, skinned to the bone's joint and blended into its child's), a small ring at
+    every joint that the regressor averages (so the rest joints are exact), no blend shapes."""
+    joints = rest_skeleton()
+    parents = np.asarray(SMPL_PARENTS)
+    verts, owner, faces = [], [], []
+    weights = []
+    angle = np.linspace(0.0, 2 * np.pi, sides, endpoint=False)
+    for j in range(1, 24):
+        a, b = joints[parents[j]], joints[j]
+        axis = (b - a) / np.linalg.norm(b - a)
+        ref = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        u = np.cross(axis, ref)
+        u /= np.linalg.norm(u)
+        v = np.cross(axis, u)
+        r = radius * (1.6 if j in (1, 2, 3, 6, 9) else 1.0) * (0.7 if j >= 18 else 1.0)
+        start = len(verts)
+        for k, s in enumerate(np.linspace(0.0, 1.0, rings)):
+            centre = a + (b - a) * s
+            for t in angle:
+                verts.append(centre + r * (np.cos(t) * u + np.sin(t) * v))
+                w = np.zeros(24)
+                w[parents[j]], w[j] = 1.0 - 0.5 * s**2, 0.5 * s**2
+                weights.append(w)
+                owner.append(-1)
+            if k:
+                base = start + (k - 1) * sides
+                for t in range(sides):
+                    n = (t + 1) % sides
+                    faces.append((base + t, base + n, base + sides + t))
+                    faces.append((base + n, base + sides + n, base + sides + t))
+    for j in range(24):  # the regressor's ring at each joint
+        for t in angle:
+            verts.append(joints[j] + 0.01 * np.array([np.cos(t), 0.0, np.sin(t)]))
+            w = np.zeros(24)
+            w[j] = 1.0
+            weights.append(w)
+            owner.append(j)
+    verts, owner = np.asarray(verts), np.asarray(owner)
+    regressor = np.zeros((24, len(verts)))
+    for j in range(24):
+        regressor[j, owner == j] = 1.0 / sides
+    kintree = np.stack([parents, np.arange(24)])
+    np.savez(path, v_template=verts, shapedirs=np.zeros((len(verts), 3, 10)),
+             posedirs=np.zeros((len(verts), 3, 207)), J_regressor=regressor,
+             weights=np.asarray(weights), kintree_table=kintree, f=np.asarray(faces))
+    return path
