@@ -14,8 +14,7 @@ left heel, left toe, right heel, right toe = `fid_l + fid_r`). For each foot:
    shorter than `min_frames` are dropped, and so are runs over which the joint travels more than
    `max_travel` leg lengths (a figure gliding without steps: no pin the legs could reach);
 2. each run is pinned at the joint's mean position over it: the foot's correction is the pull of
-   its pinned joints onto their pins (both pinned: their mean; only the toe: the toe stays put
-   while the heel lifts);
+   the toe onto its pin while the toe is pinned (the heel lifts first), else the heel's;
 3. between two contacts at most `max_gap` frames apart (default one second) the correction eases
    from the one to the next over the swing, where the foot is in the air; otherwise it eases in
    and out over `blend` frames (smoothstep);
@@ -183,11 +182,12 @@ def clean_feet(joints, contacts, skeleton: Skeleton, *, threshold: float = 0.5,
                                         max_travel=max_travel * leg)
             pulls.append(pull)
             knowns.append(known)
-        count = knowns[0].astype(float) + knowns[1]
-        if not count.any():
+        known = knowns[0] | knowns[1]
+        if not known.any():
             continue
-        shift = (pulls[0] + pulls[1]) / np.maximum(count, 1.0)[:, None]
-        shift = _fill(shift, count > 0, blend=blend, max_gap=max_gap)
+        # The toe holds the foot while it is down (the heel lifts first); the heel otherwise.
+        shift = np.where(knowns[1][:, None], pulls[1], pulls[0])
+        shift = _fill(shift, known, blend=blend, max_gap=max_gap)
         new_knee, new_ankle = _two_bone_ik(arr[:, hip], arr[:, knee], arr[:, ankle],
                                            arr[:, ankle] + shift)
         moved = np.linalg.norm(shift, axis=-1) > 0
