@@ -234,7 +234,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
         [p for p in prompts for _ in range(args.num_samples)]
     settings = checks.generation_settings(args, config)
     checks.bundle(args.out, texts, prefix="sample", render=not args.no_render,
-                  overwrite=args.overwrite)
+                  overwrite=args.overwrite, formats=args.export)
     progress = _Progress()
     progress(f"loading {args.run}")
     pipe = _load_pipeline(args.run)
@@ -267,7 +267,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
         raise CLIError("PROMPT: empty prompt")
     settings = checks.generation_settings(args, config)
     checks.bundle(args.out, [args.prompt], prefix="edit", render=not args.no_render,
-                  overwrite=args.overwrite)
+                  overwrite=args.overwrite, formats=args.export)
     progress = _Progress()
     progress(f"loading {args.run}")
     pipe = _load_pipeline(args.run)

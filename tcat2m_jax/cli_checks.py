@@ -161,15 +161,15 @@ def output_dir(path: Path, flag: str = "--out") -> Path:
 
 
 def bundle(path: Path, texts: Sequence[str], *, prefix: str, render: bool,
-           overwrite: bool) -> Path:
+           overwrite: bool, formats=None) -> Path:
     """`--out` of generate/edit: a writable folder in which the motions' files replace nothing
     (unless `overwrite`) and whose `index.json`, if any, can be merged."""
     from tcat2m_jax.io.outputs import bundle_files, check_outputs, read_index
 
     output_dir(path)
     try:
-        check_outputs(bundle_files(path, texts, prefix=prefix, render=render), name="--out",
-                      overwrite=overwrite)
+        check_outputs(bundle_files(path, texts, prefix=prefix, render=render, formats=formats),
+                      name="--out", overwrite=overwrite)
         read_index(path)
     except (OSError, ValueError) as e:
         raise CLIError(str(e)) from None

@@ -64,8 +64,9 @@ class Motions:
         `render` / `bvh` switches; `body_model` (a path to an SMPL-family `.npz` or a loaded
         `BodyModel`) is needed for "mesh". FileExistsError before anything is written when one
         of the files exists, unless `overwrite`."""
-        from tcat2m_jax.io.motion_export import export_files, export_motion, parse_formats
+        from tcat2m_jax.io.motion_export import export_motion, parse_formats
         from tcat2m_jax.io.outputs import (
+            bundle_files,
             check_output_dir,
             check_outputs,
             merge_index,
@@ -83,14 +84,14 @@ class Motions:
         if "mesh" in formats and body_model is None:
             raise ValueError("formats 'mesh': needs body_model (an SMPL / SMPL-H / SMPL-X .npz)")
         out = check_output_dir(out_dir)
-        stems = [sample_stem(out, prefix, i, text) for i, text in enumerate(self.texts)]
-        check_outputs([f for stem in stems for f in export_files(stem, formats)],
+        check_outputs(bundle_files(out, self.texts, prefix=prefix, formats=formats),
                       overwrite=overwrite)
         read_index(out)  # a damaged index is refused before anything is written
         out.mkdir(parents=True, exist_ok=True)
         written = []
-        for i, (text, stem) in enumerate(zip(self.texts, stems, strict=True)):
+        for i, text in enumerate(self.texts):
             features, joints = self.motion(i)
+            stem = sample_stem(out, prefix, i, text)
             written.append(export_motion(stem, joints=joints, features=features,
                                          formats=formats, skeleton=self.skeleton, fps=self.fps,
                                          text=text, body_model=body_model))

@@ -49,11 +49,11 @@ def parse_formats(text) -> tuple[str, ...]:
 
 
 def export_files(stem, formats, *, features: bool = True) -> list[Path]:
-    """The files (and the mesh folder) that `export_motion` writes for `stem`."""
+    """The files that `export_motion` writes for `stem` (of the mesh frames, the first)."""
     stem = str(stem)
     names = {"npy": ([f"{stem}.npy"] if features else []) + [f"{stem}_joints.npy"],
              "bvh": [f"{stem}.bvh"], "smpl": [f"{stem}_smpl.npz"],
-             "mesh": [f"{stem}_mesh", f"{stem}.glb"], "gif": [f"{stem}.gif"],
+             "mesh": [f"{stem}_mesh/frame_0000.obj", f"{stem}.glb"], "gif": [f"{stem}.gif"],
              "mp4": [f"{stem}.mp4"], "json": [f"{stem}.json"]}
     return [Path(n) for f in formats for n in names[f]]
 

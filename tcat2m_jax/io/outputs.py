@@ -30,11 +30,16 @@ def sample_stem(out_dir: str | Path, prefix: str, i: int, text: str) -> Path:
 
 
 def bundle_files(out_dir: str | Path, texts: Sequence[str], *, prefix: str = "sample",
-                 render: bool = True, bvh: bool = True) -> list[Path]:
-    """Every file (but `index.json`) that writing motions of `texts` into `out_dir` makes."""
-    suffixes = [".npy", "_joints.npy"] + [".gif"] * render + [".bvh"] * bvh
-    return [Path(f"{sample_stem(out_dir, prefix, i, t)}{s}")
-            for i, t in enumerate(texts) for s in suffixes]
+                 render: bool = True, bvh: bool = True, formats=None) -> list[Path]:
+    """Every file (but `index.json`) that writing motions of `texts` into `out_dir` makes;
+    `formats` (`io/motion_export.py`) replaces the `render` / `bvh` switches."""
+    from tcat2m_jax.io.motion_export import export_files, parse_formats
+
+    if formats is None:
+        formats = ("npy",) + ("gif",) * render + ("bvh",) * bvh
+    formats = parse_formats(formats)
+    return [f for i, t in enumerate(texts)
+            for f in export_files(sample_stem(out_dir, prefix, i, t), formats)]
 
 
 def check_output_dir(out_dir: str | Path, *, name: str = "out") -> Path:

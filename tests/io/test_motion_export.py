@@ -81,7 +81,7 @@ def test_formats_and_errors(shared_data, tmp_path):
     with pytest.raises(ValueError, match="export format 'fbx'"):
         parse_formats("bvh,fbx")
     assert [p.name for p in export_files(tmp_path / "s", ("npy", "mesh"))] == [
-        "s.npy", "s_joints.npy", "s_mesh", "s.glb"]
+        "s.npy", "s_joints.npy", "frame_0000.obj", "s.glb"]
     with pytest.raises(ValueError, match="'mesh': needs an SMPL"):
         export_motion(tmp_path / "m", joints=_real_joints(shared_data), formats="mesh")
     with pytest.raises(ValueError, match="needs HumanML3D"):
