@@ -6,11 +6,11 @@ the same rounds.
 A training step also runs the quantizer, the losses, the optimizer and the copies between these
 ops, so its share of the matmul peak (`vq_step.py`'s `fraction_of_matmul`, XLA's FLOP count)
 stays below `fraction_of_matmul` here, the share its convolutions reach on their own. The layers
-are read off the model itself: the calls of `ops.conv.conv1d` and `ops.upsample.upsample_conv`
-that its forward pass makes (traced once, nothing computed), so a config change changes the
-list. Equal layers are timed once and counted as often as the model has them. Every layer's
-input gradient is computed, also the first's (the step does not need that one: its input is the
-data), so the sum holds one layer more than the step.
+are read off the model itself: the calls of `kernels.conv.conv1d` and
+`kernels.upsample.upsample_conv` that its forward pass makes (traced once, nothing computed), so a
+config change changes the list. Equal layers are timed once and counted as often as the model has
+them. Every layer's input gradient is computed, also the first's (the step does not need that one:
+its input is the data), so the sum holds one layer more than the step.
 
     python benchmarks/conv_floor.py [--smoke] [--batch 32] [--rounds 7] [--out f.json]
 """
@@ -29,8 +29,8 @@ import numpy as np
 import vq_step
 
 import tcat2m_jax.nn.conv as nn_conv
-from tcat2m_jax.ops.conv import conv1d
-from tcat2m_jax.ops.upsample import upsample_conv
+from tcat2m_jax.kernels.conv import conv1d
+from tcat2m_jax.kernels.upsample import upsample_conv
 from tcat2m_jax.train.vq_state import build_model
 
 # (op name, x shape, kernel shape, keyword arguments as sorted pairs): one layer's call.

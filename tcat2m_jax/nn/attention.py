@@ -13,6 +13,8 @@ API (all inputs batch-first, `[B, T, D]`; T query/target frames, S key/memory fr
     TransformerEncoderLayer(d_model, num_heads, *, ff_dim=2048, dropout=0.1,
                             activation="relu", layer_norm_eps=1e-5, norm_first=False, rngs)
         (x [B, T, D], *, key_padding_mask=None, attn_mask=None) -> [B, T, D]
+    project_memory(projection: Linear C -> D, inputs [B, S, C]) -> memory [B, S, D]
+        (an array, or an `AffineMemory` that cross-attention folds: `kernels.attention`)
     TransformerDecoderLayer(same keywords)
         (x [B, T, D], memory [B, S, D], *, tgt_key_padding_mask=None, tgt_mask=None,
          memory_key_padding_mask=None, memory_mask=None) -> [B, T, D]
@@ -23,7 +25,7 @@ Semantics follow `torch.nn.MultiheadAttention` / `nn.TransformerEncoderLayer` /
   and `in_proj_bias [3D]`, `out_proj` an `nnx.Linear` (its kernel is torch's
   `out_proj.weight.T`); the feed-forward `linear2` a `LinearT`, whose `weight [D, ff]` is
   torch's. Every weight is stored with no more rows than columns, the orientation in which
-  `ops/linear.py`'s fast weight gradient comes out, so the optimizer never reads a transposed
+  `kernels/linear.py`'s fast weight gradient comes out, so the optimizer never reads a transposed
   gradient (see `nn/linear.py`).
   Layers name their parts as torch does: `self_attn`, `multihead_attn`, `linear1`, `linear2`,
   `norm1`, `norm2`, `norm3` (`tcat2m_jax.io.import_transformers` maps the keys).
@@ -47,11 +49,13 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from tcat2m_jax.kernels.attention import AffineMemory, attend_narrow_memory, fold_affine
+from tcat2m_jax.kernels.attention import project_memory as kernel_project_memory
+from tcat2m_jax.kernels.gelu import gelu
+from tcat2m_jax.kernels.linear import linear
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear, LinearT
-from tcat2m_jax.ops.gelu import gelu
-from tcat2m_jax.ops.linear import linear
 
 Activation = Literal["relu", "gelu"]
 _ACTIVATIONS = ("relu", "gelu")
@@ -143,70 +147,25 @@ class MultiHeadAttention(nnx.Module):
                                bias_init=nnx.initializers.zeros, rngs=rngs)
         self.dropout = Dropout(dropout, rngs=rngs)
 
-    def _weights(self, index: int, pre: nnx.Linear | None = None):
-        """(kernel [D_in, D], bias [D] | None) of the q (0), k (1) or v (2) projection.
-
-        With `pre` (a Linear C -> D applied to the input first), the two maps are folded into
-        one C -> D map: (x W_pre + b_pre) W + b = x (W_pre W) + (b_pre W + b). Same values to
-        float rounding, but C x D instead of D x D multiply-adds per row (the KCB's 48-dim
-        contact memory: ~10x fewer for its keys and values).
-        """
+    def _weights(self, index: int) -> tuple[jax.Array, jax.Array | None]:
+        """(kernel [D, D], bias [D] | None) of the q (0), k (1) or v (2) projection."""
         d = self.embed_dim
         w = self.in_proj_kernel[...][:, index * d:(index + 1) * d]  # [D_in, D_out]
         bias = None if self.in_proj_bias is None else \
             self.in_proj_bias[...][index * d:(index + 1) * d]
-        if pre is not None:
-            pre_bias = pre.bias[...] @ w if pre.bias is not None else 0.0
-            w = pre.kernel[...] @ w  # [C, D]
-            bias = pre_bias if bias is None else bias + pre_bias
         return w, bias
 
-    def _project(self, x: jax.Array, index: int, pre: nnx.Linear | None = None) -> jax.Array:
-        """x [B, N, D] (or [B, N, C] through `pre`) -> the q/k/v heads [B, H, N, Dh]."""
-        y = linear(x, *self._weights(index, pre))
+    def _project(self, x: jax.Array | AffineMemory, index: int) -> jax.Array:
+        """x [B, N, D] -> the q/k/v heads [B, H, N, Dh]; an `AffineMemory`'s map is folded into
+        the projection's weights (`kernels.attention.fold_affine`)."""
+        w, bias = self._weights(index)
+        if isinstance(x, AffineMemory):
+            w, bias = fold_affine(x, w, bias)
+            x = x.inputs
+        y = linear(x, w, bias)
         b, n, _ = x.shape
         return y.reshape(b, n, self.num_heads, self.embed_dim // self.num_heads
                          ).transpose(0, 2, 1, 3)
-
-    def _attend_narrow_memory(self, query, memory, pre, allowed, bias):
-        """Attention to a memory [B, S, C] narrower than a head (C < Dh), exact in algebra.
-
-        Every head's keys and values are affine in the same C-dim memory m_s:
-        k_hs = K_h m_s + c_h, v_hs = V_h m_s + e_h. So
-          q_ht . k_hs = (K_h^T q_ht) . m_s + (terms constant in s: cancel in the softmax),
-          sum_s w_hts v_hs = V_h (sum_s w_hts m_s) + e_h sum_s w_hts,
-        and the query map folds into [D, H C] (K_h^T W_q,h, scaled by 1/sqrt(Dh)), the value
-        and output maps into [H C, D] (V_h^T W_o,h). Attention then runs with C-dim heads over
-        the shared memory, and no per-frame keys or values are formed. For the KCB (D 512,
-        H 8, C 48) a cross-attention costs 2 x 512 x 384 instead of 2 x 512 x 512 + 2 x 48 x 512
-        multiply-adds per frame, and its score dots are [T H, C] x [C, S] per sample.
-        Returns (out [B, T, D], weights [B, T, H, S]).
-        """
-        b, t, d = query.shape
-        h = self.num_heads
-        dh = d // h
-        c = memory.shape[-1]
-        wq, bq = self._weights(0)
-        wk, _ = self._weights(1, pre)  # key bias: constant in s, cancels
-        wv, bv = self._weights(2, pre)
-        scale = 1.0 / math.sqrt(dh)
-        wk_h = wk.reshape(c, h, dh)  # kernel columns grouped by head
-        q_map = jnp.einsum("dhe,che->dhc", wq.reshape(d, h, dh), wk_h).reshape(d, h * c)
-        q_bias = None if bq is None else jnp.einsum("he,che->hc", bq.reshape(h, dh),
-                                                    wk_h).reshape(h * c) * scale
-        qt = linear(query, q_map * scale, q_bias).reshape(b, t, h, c)
-        scores = jnp.einsum("bthc,bsc->bths", qt, memory)
-        mask_t = lambda m: None if m is None else m.transpose(0, 2, 1, 3)  # noqa: E731
-        weights = masked_softmax(scores, allowed=mask_t(allowed), bias=mask_t(bias))
-        dropped = self.dropout(weights)
-        u = jnp.einsum("bths,bsc->bthc", dropped, memory).reshape(b, t, h * c)
-        wo = self.out_proj.kernel[...].reshape(h, dh, d)  # [in, out] rows grouped by head
-        out = linear(u, jnp.einsum("che,hef->hcf", wv.reshape(c, h, dh), wo).reshape(h * c, d),
-                     None if self.out_proj.bias is None else self.out_proj.bias[...])
-        if bv is not None:
-            out = out + linear(dropped.sum(axis=-1), jnp.einsum("he,hef->hf",
-                                                                bv.reshape(h, dh), wo), None)
-        return out, weights
 
     def _project_qkv(self, x: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Self-attention: x [B, N, D] -> q, k, v heads [B, H, N, Dh] from one [D, 3D] matmul."""
@@ -217,45 +176,58 @@ class MultiHeadAttention(nnx.Module):
         y = y.reshape(b, n, 3, h, d // h).transpose(2, 0, 3, 1, 4)
         return y[0], y[1], y[2]
 
-    def __call__(self, query: jax.Array, key: jax.Array, value: jax.Array, *,
-                 key_padding_mask: jax.Array | None = None, attn_mask: jax.Array | None = None,
-                 return_weights: bool = False, kv_projection: nnx.Linear | None = None):
+    def __call__(self, query: jax.Array, key: jax.Array | AffineMemory,
+                 value: jax.Array | AffineMemory, *, key_padding_mask: jax.Array | None = None,
+                 attn_mask: jax.Array | None = None, return_weights: bool = False):
         """query [B, T, D], key/value [B, S, D] -> [B, T, D] (and head-averaged [B, T, S]).
 
-        `kv_projection`: key/value are [B, S, C] inputs of this Linear (C -> D); attending
-        to `kv_projection(key)` is computed with the projection folded into the key/value
-        weights (see `_weights`), and, when key is value and C < Dh, with C-dim heads over the
-        shared memory (see `_attend_narrow_memory`).
+        key/value may be an `AffineMemory` (a projected memory kept as its parts, see
+        `project_memory`): its map is then folded into the key/value weights and, when key is
+        value and its inputs are narrower than a head, attention runs over those inputs
+        (`kernels.attention.attend_narrow_memory`).
         """
         if query.ndim != 3 or key.ndim != 3 or value.ndim != 3:
             raise ValueError(f"query/key/value: expected [B, T, D] arrays, got shapes "
                              f"{query.shape}, {key.shape}, {value.shape}")
-        kv_dim = self.embed_dim if kv_projection is None else kv_projection.in_features
-        if query.shape[-1] != self.embed_dim or key.shape[-1] != kv_dim:
-            raise ValueError(f"query/key: expected last dims embed_dim={self.embed_dim} and "
-                             f"{kv_dim}, got {query.shape[-1]} and {key.shape[-1]}")
+        if query.shape[-1] != self.embed_dim or key.shape[-1] != self.embed_dim:
+            raise ValueError(f"query/key: expected last dims embed_dim={self.embed_dim}, "
+                             f"got {query.shape[-1]} and {key.shape[-1]}")
         b, t, _ = query.shape
         s = key.shape[1]
         allowed, bias = combine_masks(b, t, s, key_padding_mask=key_padding_mask,
                                       attn_mask=attn_mask)
-        if (key is value and kv_projection is not None
-                and kv_dim < self.embed_dim // self.num_heads):
-            out, weights = self._attend_narrow_memory(query, key, kv_projection, allowed, bias)
+        if (isinstance(key, AffineMemory) and key is value
+                and key.inputs.shape[-1] < self.embed_dim // self.num_heads):
+            mask_t = lambda m: None if m is None else m.transpose(0, 2, 1, 3)  # noqa: E731
+            out_bias = None if self.out_proj.bias is None else self.out_proj.bias[...]
+            out, weights = attend_narrow_memory(
+                query, key, self._weights(0), self._weights(1), self._weights(2),
+                (self.out_proj.kernel[...], out_bias), num_heads=self.num_heads,
+                softmax=lambda sc: masked_softmax(sc, allowed=mask_t(allowed), bias=mask_t(bias)),
+                dropout=self.dropout)
             if return_weights:
                 return out, weights.mean(axis=2)
             return out
-        if query is key and key is value and kv_projection is None:
+        if query is key and key is value:
             q, k, v = self._project_qkv(query)
         else:
             q = self._project(query, 0)
-            k = self._project(key, 1, kv_projection)
-            v = self._project(value, 2, kv_projection)
+            k = self._project(key, 1)
+            v = self._project(value, 2)
         out, weights = dot_product_attention(q, k, v, allowed=allowed, bias=bias,
                                              dropout=self.dropout)
         out = self.out_proj(out.transpose(0, 2, 1, 3).reshape(b, t, self.embed_dim))
         if return_weights:
             return out, weights.mean(axis=1)
         return out
+
+
+def project_memory(projection: nnx.Linear, inputs: jax.Array) -> jax.Array | AffineMemory:
+    """`projection(inputs)` [B, S, C] -> [B, S, D], the memory of cross-attentions: formed, or,
+    under the cpu kernels, kept as an `AffineMemory` that each cross-attention folds into its
+    weights (`kernels.attention`)."""
+    bias = None if projection.bias is None else projection.bias[...]
+    return kernel_project_memory(inputs, projection.kernel[...], bias)
 
 
 def _layer_norm(d: int, eps: float, rngs: nnx.Rngs) -> LayerNorm:
@@ -327,13 +299,9 @@ class TransformerDecoderLayer(_FeedForwardMixin, nnx.Module):
                  tgt_key_padding_mask: jax.Array | None = None,
                  tgt_mask: jax.Array | None = None,
                  memory_key_padding_mask: jax.Array | None = None,
-                 memory_mask: jax.Array | None = None,
-                 memory_projection: nnx.Linear | None = None) -> jax.Array:
-        """x [B, T, D], memory [B, S, D] -> [B, T, D]. Padding masks True = padded.
-
-        `memory_projection` (C -> D): `memory` is [B, S, C] and the layer attends to
-        `memory_projection(memory)`, folded into the cross-attention's key/value weights.
-        """
+                 memory_mask: jax.Array | None = None) -> jax.Array:
+        """x [B, T, D], memory [B, S, D] (an array or an `AffineMemory`, see `project_memory`)
+        -> [B, T, D]. Padding masks True = padded."""
         if memory.ndim != 3 or memory.shape[0] != x.shape[0]:
             raise ValueError(f"memory: expected [B, S, D] with B={x.shape[0]}, "
                              f"got shape {memory.shape}")
@@ -345,7 +313,7 @@ class TransformerDecoderLayer(_FeedForwardMixin, nnx.Module):
         def ca(h):
             return self.dropout2(self.multihead_attn(
                 h, memory, memory, key_padding_mask=memory_key_padding_mask,
-                attn_mask=memory_mask, kv_projection=memory_projection))
+                attn_mask=memory_mask))
 
         if self.norm_first:
             x = x + sa(self.norm1(x))

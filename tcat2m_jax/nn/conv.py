@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from tcat2m_jax.kernels.conv import conv1d as conv1d_op
+from tcat2m_jax.kernels.upsample import upsample_conv
 from tcat2m_jax.nn.dropout import Dropout
-from tcat2m_jax.ops.conv import conv1d as conv1d_op
-from tcat2m_jax.ops.upsample import upsample_conv
 
 
 def _torch_uniform(fan_in: int):
@@ -38,10 +38,10 @@ def _torch_uniform(fan_in: int):
 
 
 class Conv1d(nnx.Conv):
-    """`nnx.Conv` (same parameters and names) computed by `ops.conv.conv1d` on [B, T, C].
+    """`nnx.Conv` (same parameters and names) computed by `kernels.conv.conv1d` on [B, T, C].
 
     Only how it is computed differs (no kernel flip in the backward pass, blocked strided convs,
-    dilated convs per tap; see ops/conv.py).
+    dilated convs per tap; see kernels/conv.py).
     Inputs or settings outside that op (other ranks, string padding, groups, masks, input
     dilation) fall back to `nnx.Conv`.
     """

@@ -1,8 +1,10 @@
-"""`Dropout`: `flax.nnx.Dropout` with masks from `ops.hash_random` instead of threefry.
+"""`Dropout`: `flax.nnx.Dropout` with masks from `kernels.random.bernoulli`.
 
 Same constructor, state (its forked `dropout` RngStream), `train()`/`eval()` behaviour and
 scaling (kept values divided by 1 - rate) as `nnx.Dropout`, so modules and checkpoints are
-unchanged; only the mask generator differs (11x cheaper on CPU, see `ops/hash_random.py`).
+unchanged; under the cpu kernels the masks come from a counter hash instead of threefry (11x
+cheaper on CPU, see `kernels/random.py`), under the plain kernels from `jax.random.bernoulli`
+as in `nnx.Dropout`.
 """
 
 from __future__ import annotations
@@ -11,7 +13,7 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
-from tcat2m_jax.ops.hash_random import hash_bernoulli
+from tcat2m_jax.kernels.random import bernoulli
 
 
 class Dropout(nnx.Dropout):
@@ -41,5 +43,5 @@ class Dropout(nnx.Dropout):
         shape = list(inputs.shape)
         for dim in self.broadcast_dims:
             shape[dim] = 1
-        keep = jnp.broadcast_to(hash_bernoulli(key, keep_prob, tuple(shape)), inputs.shape)
+        keep = jnp.broadcast_to(bernoulli(key, keep_prob, tuple(shape)), inputs.shape)
         return jax.lax.select(keep, inputs / keep_prob, jnp.zeros_like(inputs))

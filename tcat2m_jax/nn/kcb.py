@@ -32,7 +32,7 @@ import jax.numpy as jnp
 from flax import nnx
 
 from tcat2m_jax.motion import get_skeleton, recover_from_ric
-from tcat2m_jax.nn.attention import TransformerDecoderLayer
+from tcat2m_jax.nn.attention import TransformerDecoderLayer, project_memory
 from tcat2m_jax.nn.linear import Linear
 
 CONTACT_FEATURES = 48
@@ -93,7 +93,9 @@ def contact_features(motion: jax.Array, joints_num: int, *,
                      motion.dtype)[None, None]
     labels = (y <= label_th).astype(motion.dtype)
     v_th = th_l.speed
-    speed = jnp.sqrt(vel[..., 0] ** 2 + vel[..., 2] ** 2)
+    speed_sq = vel[..., 0] ** 2 + vel[..., 2] ** 2
+    moving = speed_sq > 0  # sqrt only where positive: d sqrt at 0 is NaN in forward mode
+    speed = jnp.where(moving, jnp.sqrt(jnp.where(moving, speed_sq, 1.0)), 0.0)
     scores = jax.nn.sigmoid((th - y) / th * 5) * jax.nn.sigmoid((v_th - speed) / v_th * 5)
 
     def per_coord(a):  # [B, T, 4] -> [B, T, 12], each joint repeated x3
@@ -151,14 +153,13 @@ class KinematicConstraintBlock(nnx.Module):
             raise ValueError(f"motion: expected [B, T, {self.feature_dim}], "
                              f"got shape {tuple(motion.shape)}")
         # Gradients flow through the contact features (the official code has no no_grad).
-        # The memory is cond_projection(contacts); each layer folds that projection into its
-        # cross-attention key/value weights (48 instead of code_dim inputs per frame).
         contacts = self.conditions(motion, mean, std)  # [B, T, 48]
         h = self.input_projection(motion)
         if self.official_batch_attention:  # attend over the batch axis: [T, B, D]
             h, contacts = h.transpose(1, 0, 2), contacts.transpose(1, 0, 2)
+        memory = project_memory(self.cond_projection, contacts)  # cond_projection(contacts)
         for layer in self.layers:
-            h = layer(h, contacts, memory_projection=self.cond_projection)
+            h = layer(h, memory)
         if self.official_batch_attention:
             h = h.transpose(1, 0, 2)
         return self.final_layer(h)

@@ -1,4 +1,4 @@
-"""`LayerNorm`: `nnx.LayerNorm` whose backward pass is `ops.layer_norm`'s closed form.
+"""`LayerNorm`: `nnx.LayerNorm` whose backward pass is `kernels.layer_norm`'s closed form.
 
 Same parameters (`scale [D]`, `bias [D]`), names and values as `nnx.LayerNorm`, so checkpoints
 and importers are unchanged. Only the plain case takes the fast path: normalisation and features
@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax
 from flax import nnx
 
-from tcat2m_jax.ops.layer_norm import layer_norm
+from tcat2m_jax.kernels.layer_norm import layer_norm
 
 
 class LayerNorm(nnx.LayerNorm):

@@ -1,4 +1,4 @@
-"""Dense layers whose backward pass uses `ops.linear` (fast weight gradients on CPU).
+"""Dense layers whose backward pass uses `kernels.linear` (fast weight gradients on CPU).
 
     Linear(in_features, out_features, *, use_bias=True, kernel_init=..., bias_init=..., rngs)
         (x [..., in]) -> [..., out]             kernel [in, out] (nnx layout)
@@ -11,7 +11,7 @@
 
 `LinearT` is the same map with the weight stored transposed, for layers that narrow
 (in > out, e.g. a feed-forward block's second linear). Its weight gradient is then computed
-in the orientation XLA:CPU's dot is fast at (`ops.linear.row_contract`) *and* has the
+in the orientation XLA:CPU's dot is fast at (`kernels.linear.row_contract`) *and* has the
 parameter's own layout, so the optimizer's elementwise updates read it contiguously. A narrowing
 `Linear` gets that gradient transposed, and XLA fuses the transpose into every AdamW moment
 update, which then reads the gradient with strides and is several times slower. The initial
@@ -27,7 +27,7 @@ import jax.numpy as jnp
 from flax import nnx
 from flax.nnx.nn.linear import default_bias_init, default_kernel_init
 
-from tcat2m_jax.ops.linear import linear, linear_t
+from tcat2m_jax.kernels.linear import linear, linear_t
 
 
 class Linear(nnx.Linear):

@@ -30,11 +30,12 @@ import numpy as np
 from flax import nnx
 
 from tcat2m_jax.config import TransformerConfig
+from tcat2m_jax.kernels.embed import embed_project
+from tcat2m_jax.kernels.gelu import gelu
 from tcat2m_jax.nn.attention import TransformerEncoderLayer
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear
-from tcat2m_jax.ops.gelu import gelu
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -173,20 +174,13 @@ class MaskTransformer(nnx.Module):
         -> logits [B, N, K]. Padded positions get logits too; they are not attended to."""
         if ids.ndim != 2:
             raise ValueError(f"ids: expected [B, N] token ids, got shape {ids.shape}")
-        x = jnp.take(self.embedded_table(), ids, axis=0)
+        pose = self.input_process.poseEmbedding  # x = input_process(token_emb(ids)):
+        x = embed_project(self.token_emb.embedding[...], ids, pose.kernel[...],
+                          None if pose.bias is None else pose.bias[...])  # kernels/embed.py
         h = self.encoder(x, cond, padding_mask, force_mask=force_mask, cond_mask=cond_mask)
         return self.output_process(h)
 
     __call__ = logits
-
-    def embedded_table(self) -> jax.Array:
-        """[K+2, latent]: every token id's embedding through `input_process`.
-
-        input_process(token_emb(ids)) = embedded_table()[ids]: the Linear is applied to the
-        K+2 table rows instead of the B N gathered ones (49 x 64 = 3136 in a training batch:
-        ~6x fewer multiply-adds, forward and backward).
-        """
-        return self.input_process(self.token_emb.embedding[...])
 
     def guided_logits(self, ids: jax.Array, cond: jax.Array, padding_mask: jax.Array, *,
                       cond_scale: float, cond_mask: jax.Array | None = None) -> jax.Array:

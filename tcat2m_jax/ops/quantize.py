@@ -4,9 +4,9 @@ docs/design.md section 3. Legend: M flattened vectors, D dims, K codes, Q quanti
 
 - `nearest_code` / `gumbel_code`: code choice by squared L2 distance
   (`|z|^2 - 2 z.c + |c|^2`, first index on ties) or by Gumbel-max on `-distance / temperature`
-  (noise from `ops.hash_random.hash_gumbel`: the same distribution as `jax.random.gumbel`,
-  cheaper on CPU, one draw per quantizer layer and step; measured in docs/performance.md,
-  Per kernel).
+  (noise from `kernels.random.gumbel`: under the cpu kernels a counter hash, the same
+  distribution as `jax.random.gumbel`, cheaper on CPU, one draw per quantizer layer and step;
+  measured in docs/performance.md, Per kernel).
 - `straight_through(z, q) = z + stop_gradient(q - z)`: value `q`, gradient identity.
 - `residual_quantize`: layer i quantizes the residual left by layers < i; `z_q` is the sum.
   `num_active` may be traced: layers >= num_active contribute nothing and get code -1
@@ -35,8 +35,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
-from tcat2m_jax.ops.argmax import argmax_last
-from tcat2m_jax.ops.hash_random import hash_gumbel
+from tcat2m_jax.kernels.argmax import argmax_last
+from tcat2m_jax.kernels.random import gumbel
 
 ResetMode = Literal["first_rows", "random"]
 _RESET_MODES = ("first_rows", "random")
@@ -82,7 +82,7 @@ def gumbel_code(key: jax.Array, z: Float[Array, "*batch D"], codebook: Float[Arr
         raise ValueError(f"temperature: expected > 0 for Gumbel sampling, got {temperature!r}")
     flat, lead = _flat(z)
     logits = -squared_distances(flat, codebook) / temperature
-    noisy = logits + hash_gumbel(key, logits.shape, logits.dtype)
+    noisy = logits + gumbel(key, logits.shape, logits.dtype)
     return argmax_last(noisy).reshape(lead)
 
 

@@ -38,8 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from tcat2m_jax.ops.argmax import argmax_last
-from tcat2m_jax.ops.hash_random import hash_gumbel
+from tcat2m_jax.kernels.argmax import argmax_last
+from tcat2m_jax.kernels.random import gumbel as gumbel_noise
 from tcat2m_jax.ops.masking import cosine_schedule, lengths_to_mask, lowest_k_mask, num_masked
 
 __all__ = ["top_k_filter", "sample_logits", "classifier_free_guidance", "masked_decode",
@@ -70,15 +70,16 @@ def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: 
     """Draw ids from softmax(logits / temperature); temperature 0 gives the argmax.
 
     `gumbel=True`: argmax(logits / temperature + Gumbel noise) (MoMask's `gumbel_sample`), the
-    noise from the counter hash of `ops.hash_random` (cheaper than threefry on CPU) and the
-    argmax from `ops.argmax.argmax_last` (keeps XLA:CPU from fusing the noise into the
-    argmax's scalar loop; both measured in docs/performance.md, Per kernel);
+    noise from `kernels.random.gumbel` (a counter hash under the cpu kernels, cheaper than
+    threefry on CPU) and the argmax from `kernels.argmax.argmax_last` (keeps XLA:CPU from
+    fusing the noise into the argmax's scalar loop; both measured in docs/performance.md, Per
+    kernel);
     `gumbel=False`: `jax.random.categorical` on logits / temperature (MoMask's multinomial
     path; threefry). Both draw from the same distribution.
     """
     scaled = logits / jnp.maximum(jnp.asarray(temperature, logits.dtype), 1e-10)
     if gumbel:
-        return argmax_last(scaled + hash_gumbel(key, logits.shape, logits.dtype))
+        return argmax_last(scaled + gumbel_noise(key, logits.shape, logits.dtype))
     return jax.random.categorical(key, scaled, axis=-1)
 
 

@@ -17,10 +17,13 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tcat2m_jax import kernels
+from tcat2m_jax.kernels.attention import AffineMemory
 from tcat2m_jax.nn.attention import (
     MultiHeadAttention,
     TransformerDecoderLayer,
     TransformerEncoderLayer,
+    project_memory,
 )
 
 B, T, S, D, H = 2, 5, 4, 8, 2
@@ -177,17 +180,35 @@ def test_decoder_layer_matches_reference(norm_first):
 
 @pytest.mark.parametrize("norm_first", [False, True])
 def test_decoder_memory_projection_is_folded_exactly(norm_first):
-    """layer(x, c, memory_projection=P) == layer(x, P(c)): the fold only reassociates."""
+    """layer(x, AffineMemory(c, P)) == layer(x, P(c)): the fold only reassociates; a memory
+    of the wrong width is refused."""
     layer = _perturb(TransformerDecoderLayer(D, H, ff_dim=16, dropout=0.0, norm_first=norm_first,
                                              rngs=nnx.Rngs(0)))
     proj = nnx.Linear(3, D, rngs=nnx.Rngs(1))
     c = jax.random.normal(jax.random.key(2), (B, S, 3))
     x, _ = _inputs(2)
-    folded = jax.jit(lambda x, c: layer(x, c, memory_projection=proj))(x, c)
+    folded = jax.jit(lambda x, c: layer(x, _affine(proj, c)))(x, c)
     explicit = jax.jit(lambda x, c: layer(x, proj(c)))(x, c)
     np.testing.assert_allclose(folded, explicit, atol=2e-6, rtol=2e-6)
-    with pytest.raises(ValueError, match="last dims embed_dim=8 and 3"):
-        layer.multihead_attn(x, proj(c), proj(c), kv_projection=proj)
+    with pytest.raises(ValueError, match="last dims embed_dim=8, got 8 and 3"):
+        layer.multihead_attn(x, c, c)
+
+
+def test_wide_memory_is_folded_into_the_key_value_weights():
+    """C >= Dh: the projection folds into the key/value maps (no narrow heads)."""
+    m = _perturb(MultiHeadAttention(D, H, rngs=nnx.Rngs(3)))
+    proj = _perturb(nnx.Linear(5, D, rngs=nnx.Rngs(4)))
+    assert 5 >= D // H
+    c = jax.random.normal(jax.random.key(5), (B, S, 5))
+    x, _ = _inputs(6)
+    mem = lambda c: _affine(proj, c)  # noqa: E731
+    got = jax.jit(lambda x, c: m(x, mem(c), mem(c)))(x, c)
+    ref = jax.jit(lambda x, c: m(x, proj(c), proj(c)))(x, c)
+    np.testing.assert_allclose(got, ref, atol=2e-6, rtol=2e-6)
+
+
+def _affine(proj, c):
+    return AffineMemory(c, proj.kernel[...], proj.bias[...])
 
 
 def test_narrow_memory_attention_matches_explicit_keys_and_values():
@@ -201,20 +222,35 @@ def test_narrow_memory_attention_matches_explicit_keys_and_values():
     x, _ = _inputs(6)
     pad = jnp.zeros((B, S), bool).at[0, -2:].set(True)
     float_mask = jax.random.normal(jax.random.key(7), (T, S))
-    run = jax.jit(lambda x, c, **kw: m(x, c, c, key_padding_mask=pad, attn_mask=float_mask,
-                                       return_weights=True, **kw))
-    out, w = run(x, c, kv_projection=proj)
-    ref_out, ref_w = jax.jit(lambda x, c: m(x, proj(c), proj(c), key_padding_mask=pad,
-                                            attn_mask=float_mask, return_weights=True))(x, c)
+
+    def run(x, c, affine):
+        mem = _affine(proj, c) if affine else proj(c)
+        return m(x, mem, mem, key_padding_mask=pad, attn_mask=float_mask, return_weights=True)
+
+    out, w = jax.jit(lambda x, c: run(x, c, True))(x, c)
+    ref_out, ref_w = jax.jit(lambda x, c: run(x, c, False))(x, c)
     np.testing.assert_allclose(out, ref_out, atol=2e-6, rtol=2e-6)
     np.testing.assert_allclose(w, ref_w, atol=2e-6, rtol=2e-6)
     assert np.all(np.asarray(w)[0, :, -2:] == 0)
     dropped = MultiHeadAttention(D, H, dropout=1.0, rngs=nnx.Rngs(3))
     dropped.in_proj_bias[...] = m.in_proj_bias[...] + 1.0
     dropped.out_proj.bias[...] = jnp.arange(D, dtype=jnp.float32)
-    got = dropped(x, c, c, kv_projection=proj)
+    mem = _affine(proj, c)
+    got = dropped(x, mem, mem)
     np.testing.assert_allclose(got, jnp.broadcast_to(jnp.arange(D, dtype=jnp.float32), got.shape),
                                atol=1e-6)
+
+
+@pytest.mark.parametrize("setting", ["cpu", "plain"])
+def test_project_memory_is_affine_under_cpu_kernels_and_formed_under_plain(setting):
+    proj = nnx.Linear(3, D, rngs=nnx.Rngs(1))
+    c = jax.random.normal(jax.random.key(2), (B, S, 3))
+    with kernels.using(setting):
+        mem = project_memory(proj, c)
+    if setting == "cpu":
+        assert isinstance(mem, AffineMemory) and mem.shape == (B, S, D) and mem.ndim == 3
+    else:
+        np.testing.assert_allclose(mem, proj(c), atol=1e-6)
 
 
 def test_dropout_active_in_train_and_off_in_eval():

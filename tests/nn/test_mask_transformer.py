@@ -26,8 +26,10 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tcat2m_jax import kernels
 from tcat2m_jax.config import TransformerConfig
 from tcat2m_jax.io.import_transformers import import_mask_transformer
+from tcat2m_jax.kernels.embed import embed_project
 from tcat2m_jax.nn.mask_transformer import MaskTransformer, sinusoidal_positions
 from tcat2m_jax.ops.sampling import masked_decode
 
@@ -111,15 +113,18 @@ def tiny(official):
     return official[1]
 
 
-def test_embedded_table_is_the_input_process_of_the_gathered_embeddings(tiny):
-    """The folded input path (Linear on the K+2 table rows, then a gather) against the
+def test_folded_input_path_is_the_input_process_of_the_gathered_embeddings(tiny):
+    """The cpu kernels' input path (Linear on the K+2 table rows, then a gather) against the
     official order (gather, then Linear on every position), in values and in the gradients of
     both the embedding table and the Linear."""
     ids = jnp.array([[1, 2, 3, 17, 16], [4, 5, 5, 0, 8]])
     w = jax.random.normal(jax.random.key(3), (2, 5, tiny.config.latent_dim))
 
     def folded(m):
-        return jnp.sum(w * jnp.take(m.embedded_table(), ids, axis=0))
+        pose = m.input_process.poseEmbedding
+        with kernels.using("cpu"):
+            x = embed_project(m.token_emb.embedding[...], ids, pose.kernel[...], pose.bias[...])
+        return jnp.sum(w * x)
 
     def plain(m):
         return jnp.sum(w * m.input_process(m.token_emb(ids)))

@@ -1,4 +1,4 @@
-"""ops.conv.conv1d: values and gradients equal lax.conv_general_dilated's; the nnx wrapper."""
+"""kernels.conv.conv1d: values and gradients equal lax.conv_general_dilated's; the nnx wrapper."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 from flax import nnx
 from jax.test_util import check_grads
 
+from tcat2m_jax.kernels.conv import conv1d
 from tcat2m_jax.nn.conv import Conv1d
 from tcat2m_jax.nn.conv import conv1d as conv1d_layer
-from tcat2m_jax.ops.conv import conv1d
-from tests.ops._conv_reference import conv_operands, reference_conv
+from tests.kernels._conv_reference import conv_operands, reference_conv
 
 
 def _plain(x, kernel, bias, stride, padding, dilation):

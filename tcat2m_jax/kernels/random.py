@@ -1,4 +1,11 @@
-"""Counter-based hash random bits: cheap dropout masks and Gumbel noise on CPU. Pure.
+"""Dropout masks and Gumbel noise: `jax.random`, or counter-based hash bits (cheap on CPU). Pure.
+
+    bernoulli(key, p, shape) -> bool [*shape]        True with probability p
+    gumbel(key, shape, dtype=float32) -> [*shape]     standard Gumbel noise
+
+The plain forms are `jax.random.bernoulli` and `jax.random.gumbel`; the CPU forms
+(`tcat2m_jax.kernels` "cpu") are `hash_bernoulli` and `hash_gumbel`: the same distributions,
+other streams (the bits of a key differ between the two settings).
 
     hash_bits(key, shape) -> uint32 [*shape]
     hash_bernoulli(key, p, shape) -> bool [*shape]   (True with probability p, to 2^-32)
@@ -16,11 +23,11 @@ through two rounds of the 32-bit "lowbias32" integer hash (Chris Wellons, "Hash 
 
     h = mix(mix(c + k0) ^ k1)
 
-That is one fused elementwise loop of shifts, xors and multiplies. The same bits give the
-Gumbel noise of token sampling (`ops.sampling`) and of the quantizer's code draws
-(`ops.quantize`). Two keys that share k0 but not k1 give unrelated streams; streams are never
-shifted copies of each other unless both words collide. Deterministic in the key, so training
-resumes bit for bit.
+That is one fused elementwise loop of shifts, xors and multiplies. The same bits give the Gumbel
+noise of token sampling (`ops.sampling`) and of the quantizer's code draws (`ops.quantize`), and
+the dropout masks of `nn.dropout`. Two keys that share k0 but not k1 give unrelated streams;
+streams are never shifted copies of each other unless both words collide. Deterministic in the key,
+so training resumes bit for bit.
 
 Measured effect: docs/performance.md (What made the difference; Per kernel).
 """
@@ -33,7 +40,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, UInt32
 
-__all__ = ["hash_bits", "hash_bernoulli", "hash_uniform", "hash_gumbel"]
+from tcat2m_jax.kernels import cpu_kernels
+
+__all__ = ["bernoulli", "gumbel", "hash_bits", "hash_bernoulli", "hash_uniform", "hash_gumbel"]
 
 _M1 = 0x7FEB352D
 _M2 = 0x846CA68B
@@ -79,3 +88,19 @@ def hash_uniform(key: jax.Array, shape: tuple[int, ...],
 def hash_gumbel(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> Float[Array, "*S"]:
     """Standard Gumbel noise -log(-log(u)), u from `hash_uniform` (|values| < 17.4)."""
     return -jnp.log(-jnp.log(hash_uniform(key, shape, dtype)))
+
+
+def bernoulli(key: jax.Array, p: float, shape: tuple[int, ...]) -> Bool[Array, "*S"]:
+    """Bool array of `shape`, True with probability `p` (a Python float in [0, 1])."""
+    if cpu_kernels():
+        return hash_bernoulli(key, p, shape)
+    if not 0.0 <= p <= 1.0:
+        raise ValueError(f"p: expected a probability in [0, 1], got {p!r}")
+    return jax.random.bernoulli(key, p, shape)
+
+
+def gumbel(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> Float[Array, "*S"]:
+    """Standard Gumbel noise of `shape`."""
+    if cpu_kernels():
+        return hash_gumbel(key, shape, dtype)
+    return jax.random.gumbel(key, shape, dtype)

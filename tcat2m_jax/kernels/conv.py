@@ -1,14 +1,15 @@
-"""1D convolution computed the way XLA:CPU runs fastest: no kernel flip in the gradients, no
-multiply-adds on the padding of dilated convolutions. Pure.
+"""1D convolution: XLA's, or computed the way XLA:CPU runs fastest. Pure.
 
     conv1d(x [B, T, I], kernel [K, I, O], bias [O] | None, *, stride=1, padding=(lo, hi),
            dilation=1) -> [B, T', O]       T' = (T + lo + hi - (K - 1) dilation - 1) // stride + 1
 
-Same values and gradients as `lax.conv_general_dilated(x, kernel, (stride,), [padding],
-rhs_dilation=(dilation,))` (+ bias) on channels-last arrays, up to float rounding; only how they
-are computed differs. Reverse-mode only (`jax.custom_vjp`).
+The plain form is `lax.conv_general_dilated(x, kernel, (stride,), [padding],
+rhs_dilation=(dilation,))` (+ bias) on channels-last arrays. The CPU form (`tcat2m_jax.kernels`
+"cpu") has the same values and gradients up to float rounding, with no kernel flip in the
+gradients and no multiply-adds on the padding of dilated convolutions; reverse-mode only
+(`jax.custom_vjp`).
 
-Why (float32 on XLA:CPU):
+Why the CPU form (float32 on XLA:CPU):
 - The input gradient of a convolution is a convolution with the kernel's taps reversed and its
   in/out axes swapped. XLA emits that as one fused reverse + transpose of the kernel, a copy
   its CPU emitter runs much slower than a plain transpose, once per conv per step. Here the
@@ -21,12 +22,12 @@ Why (float32 on XLA:CPU):
   zero-dilated output gradient. The kernel gradient keeps XLA's strided form, which is faster
   than the blocked one.
 - A 1-tap, stride-1, unpadded convolution (the residual blocks' 1x1 convs) is a dense map of
-  the channels: `ops.linear.linear`. Its kernel gradient is then one dot over the B T rows,
+  the channels: `kernels.linear.linear`. Its kernel gradient is then one dot over the B T rows,
   without the [I, T, B] transpose of the activations that XLA's kernel gradient reads (a
   full-reversal copy, slow in XLA:CPU's emitter), and its input gradient reads the kernel
   transposed in the dot.
 - A dilated stride-1 convolution (the residual blocks' dilation-3 and -9 convs) is a sum of
-  one dense map per tap (`ops.linear.linear`), each over only the frames where that tap reads
+  one dense map per tap (`kernels.linear.linear`), each over only the frames where that tap reads
   x rather than the zero padding. XLA's convolution multiplies the padding too: 12.5% of its
   multiply-adds at 16 frames with dilation 3, 37.5% at 16 frames with dilation 9 (19% at 32).
   Without dilation the padding is a few percent of the work and the two forms took the same
@@ -43,7 +44,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from tcat2m_jax.ops.linear import linear
+from tcat2m_jax.kernels import cpu_kernels
+from tcat2m_jax.kernels.linear import linear
 
 __all__ = ["conv1d"]
 
@@ -149,14 +151,21 @@ def conv1d(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
     if x.shape[1] + lo + hi < (kernel.shape[0] - 1) * dilation + 1:
         raise ValueError(f"conv1d: {x.shape[1]} frames (+ padding {padding}) are fewer than "
                          f"the kernel's span {(kernel.shape[0] - 1) * dilation + 1}")
-    if kernel.shape[0] == 1 and stride == 1 and (lo, hi) == (0, 0):
-        return linear(x, kernel[0], bias)  # a 1x1 conv maps channels (dilation is moot)
-    if stride == 1 and dilation > 1:
-        y = _conv_taps(x, kernel, (lo, hi), dilation)
-    elif stride == 1:
-        y = _conv_unit_stride(x, kernel, (lo, hi))
-    elif dilation == 1 and lo == hi and kernel.shape[0] % stride == 0:
-        y = _conv_blocked(x, kernel, stride, lo)
-    else:
+    if not cpu_kernels():
         y = _xla_conv(x, kernel, stride, (lo, hi), dilation)
+    elif kernel.shape[0] == 1 and stride == 1 and (lo, hi) == (0, 0):
+        return linear(x, kernel[0], bias)  # a 1x1 conv maps channels (dilation is moot)
+    else:
+        y = _cpu_conv(x, kernel, stride, (lo, hi), dilation)
     return y if bias is None else y + bias[None, None]
+
+
+def _cpu_conv(x, kernel, stride, padding, dilation):
+    lo, hi = padding
+    if stride == 1 and dilation > 1:
+        return _conv_taps(x, kernel, padding, dilation)
+    if stride == 1:
+        return _conv_unit_stride(x, kernel, padding)
+    if dilation == 1 and lo == hi and kernel.shape[0] % stride == 0:
+        return _conv_blocked(x, kernel, stride, lo)
+    return _xla_conv(x, kernel, stride, padding, dilation)

@@ -1,11 +1,12 @@
-"""Dense maps whose weight gradients are laid out for XLA:CPU's fast dot. Pure.
+"""Dense maps: the plain expressions, or with weight gradients laid out for XLA:CPU's fast dot.
 
     linear(x [..., I], kernel [I, O], bias [O] | None) -> [..., O]    x @ kernel + bias
     linear_t(x [..., I], weight [O, I], bias [O] | None) -> [..., O]  x @ weight.T + bias
     row_contract(a [N, P], b [N, Q]) -> [P, Q]                         a^T b
 
-Values and gradients are those of the plain expressions (same math, float rounding aside); only
-the weight gradient's dot is arranged differently. A weight gradient contracts the N = batch x
+Pure. Under the "plain" kernels (`tcat2m_jax.kernels`) `linear` and `linear_t` are the plain
+expressions. The CPU forms have their values and gradients (same math, float rounding aside);
+only the weight gradient's dot is arranged differently. A weight gradient contracts the N = batch x
 frames rows of the input and of the output gradient. XLA:CPU runs that dot markedly slower when
 its output has more rows than columns. `row_contract` therefore computes the wider orientation
 and transposes the (small) result, behind an optimisation barrier so that XLA cannot fold the
@@ -14,8 +15,8 @@ elementwise updates XLA fuses the transpose into (strided reads); layers that na
 store their weight in the gradient's orientation (`nn.linear.LinearT`), and then no transpose
 is left.
 
-The gradients are custom reverse-mode rules (`jax.custom_vjp`): `jax.grad`/`vjp`/`vmap` work,
-forward-mode (`jvp`, `jacfwd`) does not.
+The CPU forms' gradients are custom reverse-mode rules (`jax.custom_vjp`): `jax.grad`/`vjp`/
+`vmap` work, forward-mode (`jvp`, `jacfwd`) does not.
 
 Measured effect: docs/performance.md (What made the difference; Per kernel).
 """
@@ -24,6 +25,8 @@ from __future__ import annotations
 
 import jax
 from jaxtyping import Array, Float
+
+from tcat2m_jax.kernels import cpu_kernels
 
 __all__ = ["linear", "linear_t", "row_contract"]
 
@@ -50,15 +53,21 @@ def _bias_grad(dy2, bias):
     return None if bias is None else dy2.sum(axis=0).astype(bias.dtype)
 
 
-@jax.custom_vjp
 def linear(x: Float[Array, "*B I"], kernel: Float[Array, "I O"],
            bias: Float[Array, " O"] | None) -> Float[Array, "*B O"]:
     """x @ kernel + bias (`nnx.Linear` layout: kernel [in, out])."""
+    if cpu_kernels():
+        return _cpu_linear(x, kernel, bias)
+    return _add_bias(x @ kernel, bias)
+
+
+@jax.custom_vjp
+def _cpu_linear(x, kernel, bias):
     return _add_bias(x @ kernel, bias)
 
 
 def _linear_fwd(x, kernel, bias):
-    return linear(x, kernel, bias), (x, kernel, bias)
+    return _cpu_linear(x, kernel, bias), (x, kernel, bias)
 
 
 def _linear_bwd(res, dy):
@@ -67,18 +76,24 @@ def _linear_bwd(res, dy):
     return dy @ kernel.T, row_contract(x2, dy2), _bias_grad(dy2, bias)
 
 
-linear.defvjp(_linear_fwd, _linear_bwd)
+_cpu_linear.defvjp(_linear_fwd, _linear_bwd)
 
 
-@jax.custom_vjp
 def linear_t(x: Float[Array, "*B I"], weight: Float[Array, "O I"],
              bias: Float[Array, " O"] | None) -> Float[Array, "*B O"]:
     """x @ weight.T + bias (torch layout: weight [out, in])."""
+    if cpu_kernels():
+        return _cpu_linear_t(x, weight, bias)
+    return _add_bias(x @ weight.T, bias)
+
+
+@jax.custom_vjp
+def _cpu_linear_t(x, weight, bias):
     return _add_bias(x @ weight.T, bias)
 
 
 def _linear_t_fwd(x, weight, bias):
-    return linear_t(x, weight, bias), (x, weight, bias)
+    return _cpu_linear_t(x, weight, bias), (x, weight, bias)
 
 
 def _linear_t_bwd(res, dy):
@@ -87,4 +102,4 @@ def _linear_t_bwd(res, dy):
     return dy @ weight, row_contract(dy2, x2), _bias_grad(dy2, bias)
 
 
-linear_t.defvjp(_linear_t_fwd, _linear_t_bwd)
+_cpu_linear_t.defvjp(_linear_t_fwd, _linear_t_bwd)

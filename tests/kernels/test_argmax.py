@@ -1,4 +1,4 @@
-"""ops.argmax: argmax over the last axis as max + min-of-iota, identical to jnp.argmax."""
+"""kernels.argmax: argmax over the last axis as max + min-of-iota, identical to jnp.argmax."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcat2m_jax.ops.argmax import argmax_last
+from tcat2m_jax.kernels.argmax import argmax_last
 
 
 @pytest.mark.parametrize("shape", [(7,), (3, 5), (2, 4, 513), (512, 512)])

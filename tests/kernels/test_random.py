@@ -1,4 +1,4 @@
-"""Counter-based hash bits for dropout masks (tcat2m_jax/ops/hash_random.py).
+"""Counter-based hash bits for dropout masks (tcat2m_jax/kernels/random.py).
 
 Contract: a pure function of (key, shape); uniform bits (each of the 32 bit positions set half
 of the time, Bernoulli means at the requested p); different keys and neighbouring positions
@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from flax import nnx
 
+from tcat2m_jax.kernels.random import hash_bernoulli, hash_bits, hash_gumbel, hash_uniform
 from tcat2m_jax.nn.dropout import Dropout
-from tcat2m_jax.ops.hash_random import hash_bernoulli, hash_bits, hash_gumbel, hash_uniform
 
 N = 1 << 20
 

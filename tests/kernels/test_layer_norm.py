@@ -1,4 +1,4 @@
-"""ops.layer_norm and nn.layer_norm.LayerNorm: the closed-form backward against autodiff of the
+"""kernels.layer_norm and nn.layer_norm.LayerNorm: the closed-form backward against autodiff of the
 plain expression, and the module against nnx.LayerNorm."""
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ import pytest
 from flax import nnx
 from jax.test_util import check_grads
 
+from tcat2m_jax.kernels.layer_norm import layer_norm
 from tcat2m_jax.nn.layer_norm import LayerNorm
-from tcat2m_jax.ops.layer_norm import layer_norm
 
 
 def _plain(x, scale, bias, eps):

@@ -1,4 +1,4 @@
-"""ops.gelu: torch's exact GELU with a reuse-the-CDF backward."""
+"""kernels.gelu: torch's exact GELU with a reuse-the-CDF backward."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from tcat2m_jax.ops.gelu import gelu
+from tcat2m_jax.kernels.gelu import gelu
 
 
 def test_values_match_jax_exact_gelu():

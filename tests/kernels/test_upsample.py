@@ -1,4 +1,4 @@
-"""ops.upsample: nearest upsampling + 'same' conv computed on the frames before repeating."""
+"""kernels.upsample: nearest upsampling + 'same' conv computed on the frames before repeating."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from tcat2m_jax.ops.upsample import upsample_conv
-from tests.ops._conv_reference import conv_operands, reference_conv
+from tcat2m_jax.kernels.upsample import upsample_conv
+from tests.kernels._conv_reference import conv_operands, reference_conv
 
 
 def _plain(x, kernel, bias, factor, padding):

@@ -1,4 +1,4 @@
-"""ops.linear: dense maps with re-oriented weight gradients, and nn.linear.Linear / LinearT."""
+"""kernels.linear: dense maps with re-oriented weight gradients, and nn.linear.Linear / LinearT."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from flax import nnx
 from jax.test_util import check_grads
 
+from tcat2m_jax.kernels.linear import linear, linear_t, row_contract
 from tcat2m_jax.nn.linear import Linear, LinearT
-from tcat2m_jax.ops.linear import linear, linear_t, row_contract
 
 # (in, out): wider output, wider input, square. The weight gradient takes the barrier path
 # exactly when its output has more rows than columns.

@@ -1,12 +1,12 @@
-"""Exact (erf) GELU with a cheap backward pass. Pure.
+"""Exact (erf) GELU: `jax.nn.gelu`, or torch's formula with a cheap backward pass. Pure.
 
     gelu(x) -> x * Phi(x) = x * (1 + erf(x / sqrt(2))) / 2          (torch's `F.gelu`, "none")
 
-The forward is torch's formula (`jax.nn.gelu(approximate=False)` uses erfc instead, which
-XLA:CPU evaluates more slowly than erf). The custom reverse rule reuses Phi(x) from the forward
-and needs one exp for the density:
-d/dx = Phi(x) + x exp(-x^2 / 2) / sqrt(2 pi). Values agree with `jax.nn.gelu` to 5e-7
-absolute in float32. Reverse-mode only (`jax.custom_vjp`).
+The plain form is `jax.nn.gelu(x, approximate=False)`. The CPU form (`tcat2m_jax.kernels`
+"cpu") is torch's formula (`jax.nn.gelu` uses erfc instead, which XLA:CPU evaluates more slowly
+than erf) with a custom reverse rule that reuses Phi(x) from the forward and needs one exp for
+the density: d/dx = Phi(x) + x exp(-x^2 / 2) / sqrt(2 pi). Values agree with `jax.nn.gelu` to
+5e-7 absolute in float32. Reverse-mode only (`jax.custom_vjp`).
 
 Measured effect: docs/performance.md (What made the difference; Per kernel).
 """
@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from tcat2m_jax.kernels import cpu_kernels
+
 __all__ = ["gelu"]
 
 _SQRT_HALF = 1.0 / math.sqrt(2.0)
@@ -29,9 +31,15 @@ def _cdf(x):
     return 0.5 * (1.0 + jax.lax.erf(x * jnp.asarray(_SQRT_HALF, x.dtype)))
 
 
-@jax.custom_vjp
 def gelu(x: Float[Array, "*S"]) -> Float[Array, "*S"]:
-    """x * Phi(x), Phi the standard normal CDF (erf form)."""
+    """x * Phi(x), Phi the standard normal CDF."""
+    if cpu_kernels():
+        return _cpu_gelu(x)
+    return jax.nn.gelu(x, approximate=False)
+
+
+@jax.custom_vjp
+def _cpu_gelu(x):
     return x * _cdf(x)
 
 
@@ -46,4 +54,4 @@ def _gelu_bwd(res, g):
     return (g * (cdf + x * density),)
 
 
-gelu.defvjp(_gelu_fwd, _gelu_bwd)
+_cpu_gelu.defvjp(_gelu_fwd, _gelu_bwd)

@@ -1,20 +1,21 @@
-"""Nearest upsampling followed by a 'same' convolution, without forming the upsampled array. Pure.
+"""Nearest upsampling followed by a 'same' convolution, with or without forming the upsampled
+array. Pure.
 
     upsample_conv(x [B, T, I], kernel [K, I, O], bias [O] | None, *, factor s, padding p)
         -> [B, s T, O]  ==  conv(repeat(x, s, axis=1), kernel, padding p) + bias
 
-The decoder's up blocks upsample by repeating every frame s times and then convolve (K = 3,
-p = 1). Output frame u = s t + r reads upsampled frames u - p + j, j < K, which are input frames
-t + floor((r - p + j) / s): for each phase r the K taps fall on only a few distinct input frames.
-Summing the taps that share an input frame gives, per phase, a short convolution over x itself:
-for s = 2, K = 3, p = 1 the even outputs are `w0 x[t-1] + (w1 + w2) x[t]` and the odd ones
+The plain form is that expression; the CPU form (`tcat2m_jax.kernels` "cpu") never forms the
+repeated array. The decoder's up blocks upsample by repeating every frame s times and then convolve
+(K = 3, p = 1). Output frame u = s t + r reads upsampled frames u - p + j, j < K, which are input
+frames t + floor((r - p + j) / s): for each phase r the K taps fall on only a few distinct input
+frames. Summing the taps that share an input frame gives, per phase, a short convolution over x
+itself: for s = 2, K = 3, p = 1 the even outputs are `w0 x[t-1] + (w1 + w2) x[t]` and the odd ones
 `(w0 + w1) x[t] + w2 x[t+1]`. That is 2 K' = 4 taps at T frames instead of K = 3 taps at 2 T
-frames, a third fewer multiply-adds, and no repeated array in the forward or the backward
-pass. Zero padding of the
-upsampled array is zero padding of x (upsampled frame v < 0 iff floor(v / s) < 0), so the
-result equals the plain expression up to float rounding of the summed taps. Parameters keep
-their layout: gradients reach the K taps through the sums. The short convolutions are
-`ops.conv.conv1d`, so this is reverse-mode only (`jax.custom_vjp`).
+frames, a third fewer multiply-adds, and no repeated array in the forward or the backward pass.
+Zero padding of the upsampled array is zero padding of x (upsampled frame v < 0 iff floor(v / s) <
+0), so the result equals the plain expression up to float rounding of the summed taps. Parameters
+keep their layout: gradients reach the K taps through the sums. The short convolutions are
+`kernels.conv.conv1d`, so this is reverse-mode only (`jax.custom_vjp`).
 
 Measured effect: docs/performance.md (What made the difference; Per kernel).
 """
@@ -25,7 +26,8 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from tcat2m_jax.ops.conv import conv1d
+from tcat2m_jax.kernels import cpu_kernels
+from tcat2m_jax.kernels.conv import conv1d
 
 __all__ = ["upsample_conv"]
 
@@ -53,6 +55,8 @@ def upsample_conv(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
         raise ValueError(f"upsample_conv: expected factor >= 1 and kernel size 2 * padding + 1 "
                          f"(a length-preserving conv), got factor {factor}, kernel size "
                          f"{kernel.shape[0]}, padding {padding}")
+    if not cpu_kernels():
+        return conv1d(jnp.repeat(x, factor, axis=1), kernel, bias, padding=(padding, padding))
     phases = []
     for r in range(factor):
         k, pad = _phase_kernel(kernel, r, factor, padding)

@@ -1,9 +1,10 @@
-"""LayerNorm over the last axis with a hand-written backward pass. Pure.
+"""LayerNorm over the last axis: the plain expression, or with a hand-written backward pass. Pure.
 
     layer_norm(x [..., D], scale [D], bias [D], *, eps) -> [..., D]
         (x - mean) / sqrt(var + eps) * scale + bias      (two-pass variance, as torch)
 
-Values are those of the plain expression. The backward pass is the closed form
+The plain form is that expression, differentiated by autodiff. The CPU form (`tcat2m_jax.kernels`
+"cpu") has its values; its backward pass is the closed form
 `dx = r (g - mean(g) - x_hat mean(g x_hat))` with `g = dy * scale`, `r = 1 / sqrt(var + eps)`,
 computed from the forward's saved `x_hat` and `r`: two row means instead of the chain that
 autodiff builds through the mean, the centring and the variance. A custom reverse-mode rule
@@ -19,6 +20,8 @@ import functools
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
+
+from tcat2m_jax.kernels import cpu_kernels
 
 __all__ = ["layer_norm"]
 
@@ -65,4 +68,6 @@ def layer_norm(x: Float[Array, "*B D"], scale: Float[Array, " D"], bias: Float[A
     if x.ndim < 1 or scale.shape != (x.shape[-1],) or bias.shape != (x.shape[-1],):
         raise ValueError(f"layer_norm: expected x [..., D] with scale and bias [D], got shapes "
                          f"{tuple(x.shape)}, {tuple(scale.shape)}, {tuple(bias.shape)}")
-    return _layer_norm(x, scale, bias, float(eps))
+    if cpu_kernels():
+        return _layer_norm(x, scale, bias, float(eps))
+    return _affine(_normalise(x, float(eps))[0], scale, bias)
