@@ -117,7 +117,33 @@ def _load_config(args: argparse.Namespace):
     if getattr(args, "steps", None) is not None:
         config = config.replace(vq_train={"num_steps": args.steps},
                                 transformer_train={"num_steps": args.steps})
-    return config
+    return _apply_sets(args, config)
+
+
+def _apply_sets(args: argparse.Namespace, config, *, sections=None):
+    """`config` with the command's `--set section.field=value` overrides (after --steps)."""
+    if not getattr(args, "set", None):
+        return config
+    from tcat2m_jax.config_overrides import apply_overrides
+
+    return apply_overrides(config, args.set, sections=sections)
+
+
+def _set_item(text: str):
+    from tcat2m_jax.config_overrides import parse_set
+
+    try:
+        return parse_set(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _add_set_flag(p: argparse.ArgumentParser, sections: str = "") -> None:
+    which = f" (sections: {sections})" if sections else ""
+    p.add_argument("--set", action="append", type=_set_item, default=[],
+                   metavar="SECTION.FIELD=VALUE",
+                   help=f"override a config field{which}, typed as the field, e.g. "
+                        "vq.width=256 (repeatable; applied after --steps)")
 
 
 def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
@@ -232,7 +258,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     lengths = checks.lengths(args.length, len(prompts), config.data, long=args.long)
     texts = [" / ".join(prompts)] if args.long else \
         [p for p in prompts for _ in range(args.num_samples)]
-    settings = checks.generation_settings(args, config)
+    settings = _generation_sets(args, config) | checks.generation_settings(args, config)
     checks.bundle(args.out, texts, prefix="sample", render=not args.no_render,
                   overwrite=args.overwrite)
     progress = _Progress()
@@ -264,7 +290,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
                        f"frames of MOTION), got {args.start}, {args.end}")
     if not args.prompt.strip():
         raise CLIError("PROMPT: empty prompt")
-    settings = checks.generation_settings(args, config)
+    settings = _generation_sets(args, config) | checks.generation_settings(args, config)
     checks.bundle(args.out, [args.prompt], prefix="edit", render=not args.no_render,
                   overwrite=args.overwrite)
     progress = _Progress()
@@ -281,10 +307,22 @@ def cmd_edit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _generation_sets(args: argparse.Namespace, config) -> dict:
+    """The generation settings `--set generation.FIELD=VALUE` changes (checked against the
+    run's config; the dedicated flags such as --cond-scale win over them)."""
+    import dataclasses
+
+    g = _apply_sets(args, config, sections=("generation",)).generation
+    return {f.name: getattr(g, f.name) for f in dataclasses.fields(g)
+            if getattr(g, f.name) != getattr(config.generation, f.name)}
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
+    from tcat2m_jax.config import load_config
     from tcat2m_jax.demo import run_demo
 
-    summary = run_demo(args.out, config=args.config, clips_per_category=args.clips_per_category,
+    config = _apply_sets(args, load_config(args.config)) if args.set else args.config
+    summary = run_demo(args.out, config=config, clips_per_category=args.clips_per_category,
                        seed=args.seed, steps=args.steps)
     _print_json({"out": summary["out"], "samples": summary["samples"],
                  "quality": summary.get("quality"), "timings": summary["timings"]})
@@ -330,6 +368,7 @@ def _check_split(args: argparse.Namespace, config, **paths):
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import check_protocol
 
+    config = _apply_sets(args, config, sections=("eval",))  # --set eval.FIELD=VALUE
     eval_config = _eval_config(args, config.eval, **paths)
     dataset = MotionDataset.load(args.data, config.data, args.split)
     check_protocol(len(dataset), eval_config, args.split)
@@ -502,6 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="number of processes of a multi-host run")
         p.add_argument("--process-id", type=int, default=None,
                        help="this process's index in [0, --num-processes)")
+        _add_set_flag(p)
         if name in ("train-mask", "train-res"):
             p.add_argument("--evaluator-run", type=Path, default=None,
                            help="keep WORKDIR/<stage>/best by this evaluator's validation FID "
@@ -519,6 +559,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="GloVe folder (our_vab_*); default: MiniLM input embeddings (offline)")
     p.add_argument("--evaluator-steps", type=_positive_int("--evaluator-steps"), default=None,
                    help="override the contrastive training steps")
+    _add_set_flag(p)
     p.set_defaults(func=cmd_train_evaluator, tuned_malloc=True, steps=None)
 
     p = sub.add_parser("generate", help="text -> motion (features, joints, animation, BVH)")
@@ -537,6 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="replace files of an earlier run in --out (index.json is merged)")
     p.add_argument("--no-render", action="store_true", help="skip the GIF animations")
+    _add_set_flag(p, "generation")
     _add_generation_flags(p)
     p.set_defaults(func=cmd_generate)
 
@@ -552,6 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true",
                    help="replace files of an earlier edit in --out (index.json is merged)")
     p.add_argument("--no-render", action="store_true", help="skip the GIF animation")
+    _add_set_flag(p, "generation")
     _add_generation_flags(p)
     p.set_defaults(func=cmd_edit)
 
@@ -564,6 +607,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=_positive_int("--steps"), default=None,
                    help="override the training steps of every stage")
     p.add_argument("--seed", type=int, default=0, help="seed of the data and the samples")
+    _add_set_flag(p)
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("import-official", help="turn the official pretrained TCA-T2M / MoMask "
@@ -616,6 +660,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", help="dataset split to evaluate on")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated motions")
     p.add_argument("--out", type=Path, default=None, help="metrics JSON to write")
+    _add_set_flag(p, "eval")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("render", help="animate joints [T, J, 3] (or features [T, F]) as GIF/MP4, "

@@ -24,7 +24,10 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from tcat2m_jax.config import Config
 
 DEMO_PROMPTS = (
     "a person walks forward",
@@ -34,10 +37,10 @@ DEMO_PROMPTS = (
 )
 
 
-def run_demo(out_dir: str | Path, *, config: str = "tiny", clips_per_category: int = 6,
+def run_demo(out_dir: str | Path, *, config: str | Config = "tiny", clips_per_category: int = 6,
              seed: int = 0, prompts: tuple[str, ...] = DEMO_PROMPTS, steps: int | None = None,
              log=print) -> dict[str, Any]:
-    from tcat2m_jax.config import load_config
+    from tcat2m_jax.config import Config, load_config
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.pipeline import load
     from tcat2m_jax.train.transformer_loop import train_length, train_mask, train_res
@@ -45,7 +48,7 @@ def run_demo(out_dir: str | Path, *, config: str = "tiny", clips_per_category: i
 
     out = Path(out_dir)
     data_dir, run_dir, samples_dir = out / "data", out / "run", out / "samples"
-    cfg = load_config(config)
+    cfg = config if isinstance(config, Config) else load_config(config)
     if steps is not None:
         cfg = cfg.replace(vq_train={"num_steps": steps}, transformer_train={"num_steps": steps})
     timings: dict[str, float] = {}

@@ -156,14 +156,18 @@ class Pipeline:
 
     def settings(self, *, steps: int | None = None, cond_scale: float | None = None,
                  res_cond_scale: float | None = None, temperature: float | None = None,
-                 topk_ratio: float | None = None) -> GenerationConfig:
+                 topk_ratio: float | None = None,
+                 gumbel_sample: bool | None = None) -> GenerationConfig:
         """The run's generation settings (`config.generation`: the paper's unless the run's
         config says otherwise) with the given ones replaced; None keeps a setting.
 
         steps: MaskGIT iterations of the base layer (10); cond_scale: classifier-free guidance
         of the masked transformer (4, KIT 2); res_cond_scale: guidance of the residual one (5);
         temperature: sampling temperature, 0 takes the most likely code (1); topk_ratio: the
-        fraction of the smallest logits filtered out before sampling (0.9)."""
+        fraction of the smallest logits filtered out before sampling (0.9); gumbel_sample:
+        base-layer codes by Gumbel-max (True) or `jax.random.categorical` (False)."""
+        if gumbel_sample is not None and not isinstance(gumbel_sample, bool | np.bool_):
+            raise ValueError(f"gumbel_sample: expected True or False, got {gumbel_sample!r}")
         changes = {"steps": steps, "cond_scale": cond_scale, "res_cond_scale": res_cond_scale,
                    "temperature": temperature, "topk_ratio": topk_ratio}
         changes = {k: v for k, v in changes.items() if v is not None}
@@ -174,6 +178,8 @@ class Pipeline:
         if "steps" in changes and int(changes["steps"]) != changes["steps"]:
             raise ValueError(f"steps: expected an integer, got {changes['steps']!r}")
         changes = {k: int(v) if k == "steps" else float(v) for k, v in changes.items()}
+        if gumbel_sample is not None:
+            changes["gumbel_sample"] = bool(gumbel_sample)
         try:
             return dataclasses.replace(self.config.generation, **changes)
         except ValueError as e:  # "config generation.steps: expected >= 1, got 0" -> "steps: ..."
@@ -186,10 +192,8 @@ class Pipeline:
                        None if codes is None else jnp.asarray(codes),
                        None if fixed is None else jnp.asarray(fixed),
                        equal_lengths=bool(np.all(tokens == tokens[0])),
-                       seq_len=seq_len, steps=g.steps, cond_scale=g.cond_scale,
-                       res_cond_scale=g.res_cond_scale, temperature=g.temperature,
-                       topk_ratio=g.topk_ratio, gumbel=g.gumbel_sample,
-                       num_quantizers=self.num_quantizers, num_codes=self.num_codes)
+                       seq_len=seq_len, generation=g, num_quantizers=self.num_quantizers,
+                       num_codes=self.num_codes)
 
     def _decode(self, codes: np.ndarray) -> np.ndarray:
         """codes [B, N, Q] (-1 past the length) -> de-normalised features [B, 4N, F]."""
@@ -338,13 +342,10 @@ class Pipeline:
         mean_cond = cond.mean(axis=0, keepdims=True)
         base = np.asarray(_inpaint_base(self._mask, key, jnp.asarray(mean_cond),
                                         jnp.asarray(base), jnp.asarray(fixed),
-                                        jnp.asarray([total]), steps=g.steps,
-                                        cond_scale=g.cond_scale, temperature=g.temperature,
-                                        topk_ratio=g.topk_ratio, gumbel=g.gumbel_sample))
+                                        jnp.asarray([total]), generation=g))
         codes = np.asarray(_residuals(self._res, jax.random.fold_in(key, 1),
                                       jnp.asarray(mean_cond), jnp.asarray(base),
-                                      jnp.asarray([total]), cond_scale=g.res_cond_scale,
-                                      temperature=g.temperature, topk_ratio=g.topk_ratio,
+                                      jnp.asarray([total]), generation=g,
                                       num_quantizers=self.num_quantizers,
                                       num_codes=self.num_codes))
         codes = np.where(codes >= self.num_codes, -1, codes)
@@ -389,48 +390,50 @@ def _decode(split, codebook, codes):
     return nnx.merge(*split).decode_codes(codes, codebook)
 
 
-@functools.partial(jax.jit, static_argnames=("steps", "cond_scale", "temperature", "topk_ratio",
-                                             "gumbel"))
-def _inpaint_base(mask_split, key, cond, codes, fixed, lengths, *, steps, cond_scale,
-                  temperature, topk_ratio, gumbel):
+def base_settings(g: GenerationConfig) -> dict:
+    """The keywords of `masked_decode` / `masked_inpaint` that `g` sets."""
+    return dict(steps=g.steps, cond_scale=g.cond_scale, temperature=g.temperature,
+                topk_ratio=g.topk_ratio, gumbel=g.gumbel_sample)
+
+
+def residual_settings(g: GenerationConfig) -> dict:
+    """The keywords of `residual_decode` that `g` sets."""
+    return dict(cond_scale=g.res_cond_scale, temperature=g.temperature, topk_ratio=g.topk_ratio)
+
+
+@functools.partial(jax.jit, static_argnames=("generation",))
+def _inpaint_base(mask_split, key, cond, codes, fixed, lengths, *, generation: GenerationConfig):
     mask_model = nnx.merge(*mask_split)
-    return masked_inpaint(key, mask_model.decode_fn(cond), codes, fixed, lengths, steps=steps,
-                          cond_scale=cond_scale, temperature=temperature,
-                          topk_ratio=topk_ratio, gumbel=gumbel)
+    return masked_inpaint(key, mask_model.decode_fn(cond), codes, fixed, lengths,
+                          **base_settings(generation))
 
 
-@functools.partial(jax.jit, static_argnames=("cond_scale", "temperature", "topk_ratio",
-                                             "num_quantizers", "num_codes"))
-def _residuals(res_split, key, cond, base, lengths, *, cond_scale, temperature, topk_ratio,
+@functools.partial(jax.jit, static_argnames=("generation", "num_quantizers", "num_codes"))
+def _residuals(res_split, key, cond, base, lengths, *, generation: GenerationConfig,
                num_quantizers, num_codes):
     res_model = nnx.merge(*res_split)
     return residual_decode(key, res_model.decode_fn(cond), base, lengths,
                            num_quantizers=num_quantizers, num_codes=num_codes,
-                           cond_scale=cond_scale, temperature=temperature,
-                           topk_ratio=topk_ratio)
+                           **residual_settings(generation))
 
 
 @functools.partial(jax.jit, static_argnames=(
-    "seq_len", "steps", "cond_scale", "res_cond_scale", "temperature", "topk_ratio", "gumbel",
-    "num_quantizers", "num_codes", "equal_lengths"))
-def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len, steps,
-            cond_scale, res_cond_scale, temperature, topk_ratio, gumbel, num_quantizers,
-            num_codes, equal_lengths):
+    "seq_len", "generation", "num_quantizers", "num_codes", "equal_lengths"))
+def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len,
+            generation: GenerationConfig, num_quantizers, num_codes, equal_lengths):
     """Base codes by MaskGIT (or inpainting when `fixed` is given), then residual layers.
-    Returns codes [B, seq_len, Q] with -1 at padded positions. `equal_lengths`: all `tokens`
-    are equal (checked by the caller on the host), see `masked_decode`."""
+    Returns codes [B, seq_len, Q] with -1 at padded positions. `generation`: the settings (a
+    static argument: one compiled program per setting). `equal_lengths`: all `tokens` are equal
+    (checked by the caller on the host), see `masked_decode`."""
     mask_model = nnx.merge(*mask_split)
     k_base, k_res = jax.random.split(key)
     if fixed is None:
         base = masked_decode(k_base, mask_model.decode_fn(cond), tokens, seq_len=seq_len,
-                             steps=steps, cond_scale=cond_scale, temperature=temperature,
-                             topk_ratio=topk_ratio, gumbel=gumbel, equal_lengths=equal_lengths)
+                             equal_lengths=equal_lengths, **base_settings(generation))
     else:
         base = masked_inpaint(k_base, mask_model.decode_fn(cond), codes[..., 0], fixed, tokens,
-                              steps=steps, cond_scale=cond_scale, temperature=temperature,
-                              topk_ratio=topk_ratio, gumbel=gumbel)
-    all_codes = _residuals(res_split, k_res, cond, base, tokens, cond_scale=res_cond_scale,
-                           temperature=temperature, topk_ratio=topk_ratio,
+                              **base_settings(generation))
+    all_codes = _residuals(res_split, k_res, cond, base, tokens, generation=generation,
                            num_quantizers=num_quantizers, num_codes=num_codes)
     valid = jnp.arange(seq_len)[None, :] < tokens[:, None]
     return jnp.where(valid[..., None], all_codes, -1)

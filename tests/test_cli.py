@@ -268,3 +268,97 @@ def test_every_command_help_ends_with_an_example_and_documents_its_options(capsy
                                                          ._SubParsersAction))
     for action in sub.choices[command]._actions:
         assert action.help, f"{command}: {action.option_strings or action.dest} has no help"
+
+
+# ---------------------------------------------------------------------------------------------
+# --set section.field=value
+
+
+@pytest.mark.parametrize("command", ["train-vq", "train-mask", "train-res", "train-length",
+                                     "train-evaluator"])
+def test_set_overrides_reach_every_training_stage(tmp_path, capsys, monkeypatch, command):
+    from tcat2m_jax.train import evaluator_loop, transformer_loop, vq_loop
+
+    stage = command.removeprefix("train-")
+    seen = {}
+
+    def train(config, *, data_dir, workdir, **kwargs):
+        seen["config"] = config
+        return {"final_step": 1}
+
+    module = {"vq": vq_loop, "evaluator": evaluator_loop}.get(stage, transformer_loop)
+    monkeypatch.setattr(module, f"train_{stage}", train)
+    argv = [command, "--data", str(tmp_path), "--workdir", str(tmp_path / "w"),
+            "--set", "vq.width=48", "--set", "tcc.layout=all_pairs", "--set",
+            "transformer_train.lr_milestones=5,9"]
+    if command != "train-evaluator":
+        argv += ["--steps", "7", "--set", "vq_train.num_steps=3"]  # --set after --steps
+    assert cli.main(argv) == 0
+    c = seen["config"]
+    assert (c.vq.width, c.tcc.layout, c.transformer_train.lr_milestones) == (
+        48, "all_pairs", (5, 9))
+    if command != "train-evaluator":
+        assert (c.vq_train.num_steps, c.transformer_train.num_steps) == (3, 7)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["train-vq", "--data", "T", "--workdir", "T/w", "--set", "vq.width=wide"],
+     "--set vq.width=wide: vq.width expects an integer, got 'wide'"),
+    (["train-mask", "--data", "T", "--workdir", "T/w", "--set", "transformer.num_heads=5"],
+     "--set transformer.num_heads=5: config transformer.latent_dim: expected a multiple of "
+     "num_heads=5"),
+    (["demo", "--out", "T/d", "--set", "tcc.similarity=dot"],
+     "--set tcc.similarity=dot: tcc.similarity expects one of 'l2', 'cosine', got 'dot'"),
+    (["generate", "walk", "--run", "RUN", "--length", "40", "--out", "T/o", "--set",
+      "generation.steps=0"], "--set generation.steps=0: config generation.steps: expected >= 1"),
+    (["generate", "walk", "--run", "RUN", "--length", "40", "--out", "T/o", "--set",
+      "vq.width=8"], "--set vq.width=8: section not settable here 'vq'; expected one of "
+                     "generation"),
+    (["edit", "T/motion.npy", "jump", "--run", "RUN", "--start", "0", "--end", "8", "--out",
+      "T/o", "--set", "generation.temperature=-1"], "config generation.temperature: expected "
+                                                     ">= 0, got -1.0"),
+    (["eval", "--run", "RUN", "--data", "T", "--evaluator-run", "T", "--set",
+      "eval.repeats=zero"], "--set eval.repeats=zero: eval.repeats expects an integer"),
+    (["eval", "--run", "RUN", "--data", "T", "--evaluator-run", "T", "--set",
+      "generation.steps=3"], "section not settable here 'generation'; expected one of eval"),
+])
+def test_bad_set_values_are_one_line_errors(bare_run, tmp_path, capsys, monkeypatch, argv,
+                                            message):
+    from tcat2m_jax import demo
+
+    monkeypatch.setattr(demo, "run_demo", lambda *a, **k: pytest.fail("demo ran"))
+    _files(tmp_path)
+    argv = [str(bare_run) if a == "RUN" else a.replace("T", str(tmp_path), 1)
+            if a == "T" or a.startswith("T/") else a for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("tcat2m: error: "), err
+    assert message in err, err
+
+
+def test_set_format_is_checked_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["train-vq", "--data", "x", "--workdir", "y", "--set", "width=3"])
+    assert e.value.code == 2
+    assert ("argument --set: --set width=3: expected section.field=value"
+            in capsys.readouterr().err.splitlines()[-1])
+
+
+def test_generation_sets_become_the_pipeline_settings(bare_run, tmp_path, monkeypatch):
+    """`--set generation.*` changes the call's settings; the dedicated flags win."""
+    from tcat2m_jax import pipeline
+
+    seen = {}
+
+    class FakePipe:
+        def generate(self, prompts, lengths, *, seed, num_samples, **settings):
+            seen.update(settings)
+            raise SystemExit(0)
+
+    monkeypatch.setattr(pipeline, "load", lambda run: FakePipe())
+    with pytest.raises(SystemExit):
+        cli.main(["generate", "walk", "--run", str(bare_run), "--length", "40", "--out",
+                  str(tmp_path / "o"), "--set", "generation.steps=3", "--set",
+                  "generation.gumbel_sample=false", "--set", "generation.cond_scale=2",
+                  "--cond-scale", "3"])
+    assert seen == {"steps": 3, "gumbel_sample": False, "cond_scale": 3.0}
