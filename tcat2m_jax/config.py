@@ -14,6 +14,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from tcat2m_jax.ops.tcc_params import TCCLoss
+
 
 def _check(cond: bool, section: str, name: str, expected: str, value: Any) -> None:
     if not cond:
@@ -73,30 +75,23 @@ class DataConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class TCCConfig:
-    """Temporal cycle-consistency loss (docs/design.md section 4)."""
+class TCCConfig(TCCLoss):
+    """Temporal cycle-consistency loss (docs/design.md section 4): the loss's hyper-parameters
+    (`ops.tcc_terms.TCCLoss`: loss_type, similarity, temperature, label_smoothing,
+    variance_lambda, huber_delta, normalize_indices, normalize_embeddings; passed as they are to
+    `ops.tcc.alignment_loss`) and how the training batch forms its cycles."""
 
-    loss_type: Literal[
-        "classification", "regression_mse", "regression_mse_var", "regression_huber",
-        "regression_huber_var"
-    ] = "regression_mse_var"
-    similarity: Literal["l2", "cosine"] = "l2"
-    temperature: float = 0.1
-    label_smoothing: float = 0.1
-    variance_lambda: float = 0.001
-    huber_delta: float = 0.1
-    normalize_indices: bool = True
-    normalize_embeddings: bool = False
     cycle_length: int = 2
     # "category": cycles within a category from the sampler (paper);
     # "all_pairs": every ordered pair i != j of the batch (official code).
     layout: Literal["category", "all_pairs"] = "category"
 
     def __post_init__(self):
-        _check(self.temperature > 0, "tcc", "temperature", "> 0", self.temperature)
+        try:
+            super().__post_init__()
+        except ValueError as e:  # "temperature: expected > 0, ..." -> "config tcc.temperature..."
+            raise ValueError(f"config tcc.{e}") from None
         _check(self.cycle_length >= 2, "tcc", "cycle_length", ">= 2", self.cycle_length)
-        _check(self.similarity in ("l2", "cosine"), "tcc", "similarity", "'l2' or 'cosine'",
-               self.similarity)
         _check(self.layout in ("category", "all_pairs"), "tcc", "layout",
                "'category' or 'all_pairs'", self.layout)
 

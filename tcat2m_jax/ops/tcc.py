@@ -26,9 +26,11 @@ Four formulations of the same loss, chosen by `alignment_loss(method=...)`:
   cross blocks (2 L N^2 D) plus the B self-Gram blocks (2 B N^2 D). Cost grows with P, memory is
   O(P N^2 + B N^2) with no [B, B, N, N] or [B, B, N, D] intermediate: the choice for
   same-category cycles (P ~ B).
-``"auto"``: "pairs" for 2-cycles without `starts` when 4 P >= B^2 (e.g. the official layout),
-else "gram" when B^2 <= P L, else "blocks". All are exact rewritings of each other (the tests
-compare them in float64 to 1e-12).
+``"auto"`` (`_resolve_method`): "pairs" for 2-cycles without `starts` when 4 P >= B^2 (e.g. the
+official all-pairs layout); else "direct" when P L <= 2 B (sparse cycles, each sequence in about
+L of them, as the category sampler builds: the paper's layout); else "gram" when B^2 <= P L,
+else "blocks". All are exact rewritings of each other (the tests compare them in float64 to
+1e-12).
 
 Cost growth, forward + backward ~ 3x forward (matmul FLOPs; `benchmarks/tcc_cost.py` counts
 them): pairs ~ 4 (B N)^2 D + 12 B^2 N^3; gram ~ 4 (B N)^2 D + 12 P (L - 1) N^3; blocks ~
@@ -51,28 +53,24 @@ lengths and no mask, the official mean over the B (B - 1) N rows).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
-from typing import Literal, get_args
+from typing import Literal, NamedTuple, get_args
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
-from tcat2m_jax.ops.tcc_terms import (
-    LossType,
-    Similarity,
-    check_loss_type,
-    check_similarity,
-    step_terms,
-)
+from tcat2m_jax.ops.tcc_params import Similarity, TCCLoss, check_similarity, loss_params
+from tcat2m_jax.ops.tcc_terms import step_terms
 
 Method = Literal["auto", "pairs", "gram", "blocks", "direct"]
 
 __all__ = [
     "all_ordered_pairs", "alignment_loss", "batch_gram", "cycle_logits", "cycle_loss",
     "official_stochastic_cycles", "sample_cycles", "sample_starts", "scaled_similarity",
-    "steps_major", "stochastic_alignment_loss",
+    "steps_major", "stochastic_alignment_loss", "TCCLoss",
 ]
 
 
@@ -246,40 +244,34 @@ def batch_gram(x: Float[Array, "B N D"]) -> Float[Array, "B B N N"]:
 
 # ----------------------------------------------------------------------------- public losses
 
-def _check_common(loss_type: str, similarity: str, temperature: float) -> None:
-    check_loss_type(loss_type)
-    check_similarity(similarity)
-    if not temperature > 0:
-        raise ValueError(f"temperature: expected > 0, got {temperature!r}")
-
-
 def cycle_logits(
     u: Float[Array, "N D"],
     v: Float[Array, "M D"],
+    params: TCCLoss | None = None,
     *,
     via: Sequence[Float[Array, "K D"]] = (),
-    similarity: Similarity = "l2",
-    temperature: float = 0.1,
-    normalize_embeddings: bool = False,
     u_mask: Bool[Array, " N"] | None = None,
     v_mask: Bool[Array, " M"] | None = None,
     via_masks: Sequence[Bool[Array, " K"]] | None = None,
+    **changes,
 ) -> Float[Array, "N N"]:
     """Cycle-back logits of u -> v (-> via[0] -> ...) -> u, one row per step of u.
 
     Row i holds the scaled similarities of the final soft neighbour of u_i to every step of u
-    (masked steps of u are not yet excluded: `cycle_loss` does that).
+    (masked steps of u are not yet excluded: `cycle_loss` does that). `params` (default
+    `TCCLoss()`; `changes`: fields of it replaced) sets similarity, temperature and
+    normalize_embeddings.
     """
-    check_similarity(similarity)
+    params = loss_params(params, changes)
     seqs = [u, v, *via]
     for name, s in zip(["u", "v"] + [f"via[{k}]" for k in range(len(via))], seqs, strict=True):
         if s.ndim != 2 or s.shape[-1] != u.shape[-1]:
             raise ValueError(f"{name}: expected [steps, {u.shape[-1]}], got shape {s.shape}")
     masks = _default_masks(seqs, [u_mask, v_mask, *(via_masks or [None] * len(via))])
-    if normalize_embeddings:
+    if params.normalize_embeddings:
         seqs = [_normalize(s) for s in seqs]
-    return _direct_logits(seqs, masks, jnp.arange(u.shape[0]), similarity=similarity,
-                          temperature=temperature)
+    return _direct_logits(seqs, masks, jnp.arange(u.shape[0]), similarity=params.similarity,
+                          temperature=params.temperature)
 
 
 def _default_masks(seqs, masks):
@@ -299,38 +291,32 @@ def _default_masks(seqs, masks):
 def cycle_loss(
     u: Float[Array, "N D"],
     v: Float[Array, "M D"],
+    params: TCCLoss | None = None,
     *,
-    loss_type: LossType = "regression_mse_var",
-    similarity: Similarity = "l2",
-    temperature: float = 0.1,
-    label_smoothing: float = 0.1,
-    variance_lambda: float = 0.001,
-    huber_delta: float = 0.1,
-    normalize_indices: bool = True,
-    normalize_embeddings: bool = False,
     u_mask: Bool[Array, " N"] | None = None,
     v_mask: Bool[Array, " M"] | None = None,
     via: Sequence[Float[Array, "K D"]] = (),
     via_masks: Sequence[Bool[Array, " K"]] | None = None,
+    **changes,
 ) -> Float[Array, ""]:
     """TCC loss of one cycle u -> v (-> via ...) -> u: mean over the valid steps of u.
 
-    Masked steps are never matched (probability 0 in every softmax) nor counted.
+    `params`: the loss's hyper-parameters (default `TCCLoss()`; `changes`: fields of it
+    replaced, e.g. `loss_type="classification"`). Masked steps are never matched (probability
+    0 in every softmax) nor counted.
     """
-    _check_common(loss_type, similarity, temperature)
-    logits = cycle_logits(u, v, via=via, similarity=similarity, temperature=temperature,
-                          normalize_embeddings=normalize_embeddings, u_mask=u_mask,
-                          v_mask=v_mask, via_masks=via_masks)
+    params = loss_params(params, changes)
+    logits = cycle_logits(u, v, params, via=via, u_mask=u_mask, v_mask=v_mask,
+                          via_masks=via_masks)
     um = _default_masks([u], [u_mask])[0]
-    terms = step_terms(logits, jnp.arange(u.shape[0]), um, loss_type=loss_type,
-                       label_smoothing=label_smoothing, variance_lambda=variance_lambda,
-                       huber_delta=huber_delta, normalize_indices=normalize_indices)
+    terms = step_terms(logits, jnp.arange(u.shape[0]), um, **params.terms_kwargs())
     w = um.astype(terms.dtype)
     return jnp.sum(jnp.where(um, terms, 0.0)) / jnp.sum(w)
 
 
 def _resolve_method(method: str, batch_size: int, cycles_shape: tuple[int, int],
                     has_starts: bool) -> str:
+    """The formulation `method` names; "auto" as the module docstring says."""
     if method not in get_args(Method):
         raise ValueError(f"method: expected one of {get_args(Method)}, got {method!r}")
     p, length = cycles_shape
@@ -356,24 +342,51 @@ def _map(fn, xs, chunk: int | None, total: int):
     return jax.lax.map(jax.checkpoint(lambda a: fn(*a)), xs, batch_size=chunk)
 
 
+class _Batch(NamedTuple):
+    """A checked alignment batch: steps x [B, N, D] (normalised if asked), their squared norms
+    sq [B, N], the valid steps mask [B, N] (`masked` False: all valid, no masking ops)."""
+
+    x: Array
+    sq: Array
+    mask: Array
+    masked: bool
+
+
+def _batch(embs, cycles, mask, starts, chunk_size, time_axis, params: TCCLoss):
+    embs = steps_major(embs, time_axis=time_axis)
+    b, n, _ = embs.shape
+    cycles = jnp.asarray(cycles)
+    if cycles.ndim != 2 or cycles.shape[1] < 2 or not jnp.issubdtype(cycles.dtype, jnp.integer):
+        raise ValueError(f"cycles: expected an integer [P, L] array with L >= 2, got "
+                         f"{cycles.dtype} {cycles.shape}")
+    p = cycles.shape[0]
+    # Without a mask nothing is masked: the masking ops are left out of the program entirely.
+    masked = mask is not None
+    if not masked:
+        mask = jnp.ones((b, n), bool)
+    elif mask.shape != (b, n):
+        raise ValueError(f"mask: expected shape {(b, n)} (batch, steps), got {mask.shape}")
+    if starts is not None and starts.shape != (p,):
+        raise ValueError(f"starts: expected shape ({p},) (one start step per cycle), "
+                         f"got {starts.shape}")
+    if chunk_size is not None and chunk_size < 1:
+        raise ValueError(f"chunk_size: expected None or >= 1, got {chunk_size!r}")
+    x = _normalize(embs) if params.normalize_embeddings else embs
+    return _Batch(x, jnp.sum(x * x, axis=-1), mask.astype(bool), masked), cycles
+
+
 def alignment_loss(
     embs: Float[Array, "B N D"],
     cycles: Int[Array, "P L"],
+    params: TCCLoss | None = None,
     *,
     mask: Bool[Array, "B N"] | None = None,
     starts: Int[Array, " P"] | None = None,
-    loss_type: LossType = "regression_mse_var",
-    similarity: Similarity = "l2",
-    temperature: float = 0.1,
-    label_smoothing: float = 0.1,
-    variance_lambda: float = 0.001,
-    huber_delta: float = 0.1,
-    normalize_indices: bool = True,
-    normalize_embeddings: bool = False,
     time_axis: Literal[1, 2] = 1,
     method: Method = "auto",
     chunk_size: int | None = None,
     label_dtype: jnp.dtype | None = None,
+    **changes,
 ) -> Float[Array, ""]:
     """Mean TCC loss of P cycles over a batch; cycle p visits sequences ``cycles[p, 0..L-1]``.
 
@@ -381,107 +394,124 @@ def alignment_loss(
     valid steps (every sequence needs at least one). Every valid step of ``cycles[p, 0]``
     starts a cycle, or only ``starts[p]`` when `starts` ``[P]`` is given (the stochastic path:
     one start step per cycle). Returns the mean of the per-step losses over all counted start
-    steps. `method` picks the formulation (module docstring); `chunk_size` evaluates the cycles
-    (for "pairs": ~chunk_size pairs, whole rows of B) a chunk at a time with `lax.map`, each
-    chunk rematerialised in the backward pass, to bound memory. `label_dtype`: see
-    `tcc_terms.step_terms` (`jnp.float32` reproduces the official float64 numbers).
+    steps. `params`: the loss's hyper-parameters (default `TCCLoss()`, e.g. a `TCCConfig`;
+    `changes`: fields of it replaced). `method` picks the formulation (module docstring);
+    `chunk_size` evaluates the cycles (for "pairs": ~chunk_size pairs, whole rows of B) a chunk
+    at a time with `lax.map`, each chunk rematerialised in the backward pass, to bound memory.
+    `label_dtype`: see `tcc_terms.step_terms` (`jnp.float32` reproduces the official float64
+    numbers).
     """
-    _check_common(loss_type, similarity, temperature)
-    embs = steps_major(embs, time_axis=time_axis)
-    b, n, d = embs.shape
-    cycles = jnp.asarray(cycles)
-    if cycles.ndim != 2 or cycles.shape[1] < 2 or not jnp.issubdtype(cycles.dtype, jnp.integer):
-        raise ValueError(f"cycles: expected an integer [P, L] array with L >= 2, got "
-                         f"{cycles.dtype} {cycles.shape}")
-    p, length = cycles.shape
-    # Without a mask nothing is masked: the masking ops are left out of the program entirely.
-    masked = mask is not None
-    if not masked:
-        mask = jnp.ones((b, n), bool)
-    elif mask.shape != (b, n):
-        raise ValueError(f"mask: expected shape {(b, n)} (batch, steps), got {mask.shape}")
-    mask = mask.astype(bool)
-    if starts is not None and starts.shape != (p,):
-        raise ValueError(f"starts: expected shape ({p},) (one start step per cycle), "
-                         f"got {starts.shape}")
-    if chunk_size is not None and chunk_size < 1:
-        raise ValueError(f"chunk_size: expected None or >= 1, got {chunk_size!r}")
-    method = _resolve_method(method, b, (p, length), starts is not None)
-    x = _normalize(embs) if normalize_embeddings else embs
-    kw = dict(similarity=similarity, temperature=temperature)
-    terms_kw = dict(loss_type=loss_type, label_smoothing=label_smoothing,
-                    variance_lambda=variance_lambda, huber_delta=huber_delta,
-                    normalize_indices=normalize_indices, label_dtype=label_dtype)
-    sq = jnp.sum(x * x, axis=-1)  # [B, N]
-    steps = jnp.arange(n)
-
-    def reduce(logits, start, m0):
-        if not masked:
-            terms = step_terms(logits, start, None, **terms_kw)
-            return jnp.sum(terms), jnp.asarray(start.shape[0], terms.dtype)
-        terms = step_terms(logits, start, m0, **terms_kw)
-        valid = m0[start]
-        return jnp.sum(jnp.where(valid, terms, 0.0)), jnp.sum(valid.astype(terms.dtype))
-
+    params = loss_params(params, changes)
+    batch, cycles = _batch(embs, cycles, mask, starts, chunk_size, time_axis, params)
+    b = batch.x.shape[0]
+    method = _resolve_method(method, b, cycles.shape, starts is not None)
+    terms = functools.partial(step_terms, **params.terms_kwargs(), label_dtype=label_dtype)
     if method == "pairs":
-        gram = batch_gram(x)  # [B, B, N, N]
-        selfg = jnp.einsum("and,amd->anm", x, x)  # [B, N, N]
-        row_terms = jax.vmap(lambda lg, m: step_terms(lg, steps, m, **terms_kw),
-                             in_axes=(0, None))
+        return _pairs_loss(batch, cycles, terms, params, chunk_size)
+    logits = _CYCLE_LOGITS[method](batch, cycles.shape[1], params)
+    return _cycles_loss(batch, cycles, starts, logits, terms, chunk_size)
 
-        def row(g_i, sq_i, m_i):
-            """Pairs (i, j), j = 0..B-1, written on [B, N, N] arrays (explicit j axis, no
-            gathers): g_i[j] = X_i X_j^T. Same math as `_gram_logits` for L = 2."""
-            s1 = g_i if similarity == "cosine" else -jnp.maximum(
-                sq_i[None, :, None] + sq[:, None, :] - 2.0 * g_i, 0.0)
-            s1 = s1 / d / temperature
-            if masked:
-                s1 = jnp.where(mask[:, None, :], s1, -jnp.inf)
-            w = jax.nn.softmax(s1, axis=-1)  # [j, a, b]: weights of u_i[a] over v_j's steps
-            qc = jnp.einsum("jab,jkb->jak", w, g_i)  # (w X_j) . X_i[k]
-            if similarity == "cosine":
-                s2 = qc
-            else:
-                qq = jnp.sum(jnp.einsum("jab,jbc->jac", w, selfg) * w, axis=-1)  # |w X_j|^2
-                s2 = -jnp.maximum(qq[..., None] + sq_i[None, None, :] - 2.0 * qc, 0.0)
-            terms = row_terms(s2 / d / temperature, m_i if masked else None)  # [j, a]
-            if not masked:
-                return jnp.sum(terms, -1), jnp.full(terms.shape[:1], n, terms.dtype)
-            valid = m_i.astype(terms.dtype)
-            return (jnp.sum(jnp.where(m_i[None, :], terms, 0.0), -1),
-                    jnp.broadcast_to(jnp.sum(valid), terms.shape[:1]))
 
-        rows = None if chunk_size is None else max(1, chunk_size // b)
-        sums, counts = _map(row, (gram, sq, mask), rows, b)  # [B, B] each
-        weight = jnp.zeros((b, b), sums.dtype).at[cycles[:, 0], cycles[:, 1]].add(1.0)
-        return jnp.sum(jnp.where(weight > 0, sums * weight, 0.0)) / jnp.sum(counts * weight)
+# ----------------------------------------------------------------------------- formulations
 
-    if method == "gram":
-        gram, selfg_all = batch_gram(x), None
-    else:
-        gram, selfg_all = None, jnp.einsum("and,amd->anm", x, x)  # [B, N, N]
-    nxt_idx = (np.arange(length) + 1) % length
+def _pairs_loss(batch: _Batch, cycles, terms, params: TCCLoss, chunk_size):
+    """The "pairs" formulation: the Gram formulation for all B^2 ordered pairs, weighted by
+    how often `cycles` holds each."""
+    x, sq, mask, masked = batch
+    b, n, d = x.shape
+    similarity, temperature = params.similarity, params.temperature
+    steps = jnp.arange(n)
+    gram = batch_gram(x)  # [B, B, N, N]
+    selfg = jnp.einsum("and,amd->anm", x, x)  # [B, N, N]
+    row_terms = jax.vmap(lambda lg, m: terms(lg, steps, m), in_axes=(0, None))
+
+    def row(g_i, sq_i, m_i):
+        """Pairs (i, j), j = 0..B-1, written on [B, N, N] arrays (explicit j axis, no
+        gathers): g_i[j] = X_i X_j^T. Same math as `_gram_logits` for L = 2."""
+        s1 = g_i if similarity == "cosine" else -jnp.maximum(
+            sq_i[None, :, None] + sq[:, None, :] - 2.0 * g_i, 0.0)
+        s1 = s1 / d / temperature
+        if masked:
+            s1 = jnp.where(mask[:, None, :], s1, -jnp.inf)
+        w = jax.nn.softmax(s1, axis=-1)  # [j, a, b]: weights of u_i[a] over v_j's steps
+        qc = jnp.einsum("jab,jkb->jak", w, g_i)  # (w X_j) . X_i[k]
+        if similarity == "cosine":
+            s2 = qc
+        else:
+            qq = jnp.sum(jnp.einsum("jab,jbc->jac", w, selfg) * w, axis=-1)  # |w X_j|^2
+            s2 = -jnp.maximum(qq[..., None] + sq_i[None, None, :] - 2.0 * qc, 0.0)
+        per_step = row_terms(s2 / d / temperature, m_i if masked else None)  # [j, a]
+        if not masked:
+            return jnp.sum(per_step, -1), jnp.full(per_step.shape[:1], n, per_step.dtype)
+        valid = m_i.astype(per_step.dtype)
+        return (jnp.sum(jnp.where(m_i[None, :], per_step, 0.0), -1),
+                jnp.broadcast_to(jnp.sum(valid), per_step.shape[:1]))
+
+    rows = None if chunk_size is None else max(1, chunk_size // b)
+    sums, counts = _map(row, (gram, sq, mask), rows, b)  # [B, B] each
+    weight = jnp.zeros((b, b), sums.dtype).at[cycles[:, 0], cycles[:, 1]].add(1.0)
+    return jnp.sum(jnp.where(weight > 0, sums * weight, 0.0)) / jnp.sum(counts * weight)
+
+
+def _cycles_loss(batch: _Batch, cycles, starts, logits_fn, terms, chunk_size):
+    """Per-cycle formulations: `logits_fn(cycle [L], start [R], masks)` -> logits [R, N] for
+    each cycle (vmapped, or chunked), reduced to the mean over counted start steps."""
+    x, _, mask, masked = batch
+    p, length = cycles.shape
+    n = x.shape[1]
 
     def one_cycle(cycle: Int[Array, " L"], start: Int[Array, " R"]) -> tuple[Array, Array]:
         m = mask[cycle]  # [L, N]
-        ms = list(m) if masked else [None] * length
-        if method == "direct":
-            logits = _direct_logits(list(x[cycle]), ms, start, **kw)
-        else:
-            if method == "gram":
-                cross, selfg = gram[cycle, cycle[nxt_idx]], gram[cycle, cycle]
-            else:
-                xc = x[cycle]
-                cross = jnp.einsum("lnd,lmd->lnm", xc, xc[nxt_idx])
-                selfg = selfg_all[cycle]
-            logits = _gram_logits(list(cross), list(selfg), list(sq[cycle]), ms, start,
-                                  dim=d, **kw)
-        return reduce(logits, start, m[0])
+        logits = logits_fn(cycle, start, list(m) if masked else [None] * length)
+        if not masked:
+            per_step = terms(logits, start, None)
+            return jnp.sum(per_step), jnp.asarray(start.shape[0], per_step.dtype)
+        per_step = terms(logits, start, m[0])
+        valid = m[0][start]
+        return jnp.sum(jnp.where(valid, per_step, 0.0)), jnp.sum(valid.astype(per_step.dtype))
 
-    all_starts = (jnp.broadcast_to(steps, (p, n)) if starts is None
+    all_starts = (jnp.broadcast_to(jnp.arange(n), (p, n)) if starts is None
                   else starts.astype(jnp.int32)[:, None])
     sums, counts = _map(one_cycle, (cycles, all_starts), chunk_size, p)
     return jnp.sum(sums) / jnp.sum(counts)
+
+
+def _direct(batch: _Batch, length: int, params: TCCLoss):
+    """The "direct" formulation: every soft neighbour formed, per cycle."""
+    kw = dict(similarity=params.similarity, temperature=params.temperature)
+    return lambda cycle, start, ms: _direct_logits(list(batch.x[cycle]), ms, start, **kw)
+
+
+def _gram(batch: _Batch, length: int, params: TCCLoss):
+    """The "gram" formulation: the batch's Gram matrix once, its blocks gathered per cycle."""
+    gram = batch_gram(batch.x)
+    nxt = (np.arange(length) + 1) % length
+    kw = dict(similarity=params.similarity, temperature=params.temperature, dim=batch.x.shape[2])
+
+    def logits(cycle, start, ms):
+        cross, selfg = gram[cycle, cycle[nxt]], gram[cycle, cycle]
+        return _gram_logits(list(cross), list(selfg), list(batch.sq[cycle]), ms, start, **kw)
+
+    return logits
+
+
+def _blocks(batch: _Batch, length: int, params: TCCLoss):
+    """The "blocks" formulation: only the Gram blocks a cycle uses (its L cross blocks; the B
+    self blocks once)."""
+    selfg_all = jnp.einsum("and,amd->anm", batch.x, batch.x)  # [B, N, N]
+    nxt = (np.arange(length) + 1) % length
+    kw = dict(similarity=params.similarity, temperature=params.temperature, dim=batch.x.shape[2])
+
+    def logits(cycle, start, ms):
+        xc = batch.x[cycle]
+        cross = jnp.einsum("lnd,lmd->lnm", xc, xc[nxt])
+        return _gram_logits(list(cross), list(selfg_all[cycle]), list(batch.sq[cycle]), ms,
+                            start, **kw)
+
+    return logits
+
+
+_CYCLE_LOGITS = {"direct": _direct, "gram": _gram, "blocks": _blocks}
 
 
 def stochastic_alignment_loss(

@@ -12,31 +12,14 @@ variance terms written on `log(var + 1e-8)`, Huber as `F.huber_loss(delta)`.
 
 from __future__ import annotations
 
-from typing import Literal, get_args
-
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-LossType = Literal[
-    "classification", "regression_mse", "regression_mse_var", "regression_huber",
-    "regression_huber_var",
-]
-Similarity = Literal["l2", "cosine"]
+from tcat2m_jax.ops.tcc_params import LossType
 
 # Added to the variance before its log / reciprocal, as in the official code.
 VAR_EPS = 1e-8
-
-
-def check_loss_type(loss_type: str) -> None:
-    if loss_type not in get_args(LossType):
-        raise ValueError(f"loss_type: expected one of {get_args(LossType)}, got {loss_type!r}")
-
-
-def check_similarity(similarity: str) -> None:
-    if similarity not in get_args(Similarity):
-        raise ValueError(f"similarity: expected one of {get_args(Similarity)}, "
-                         f"got {similarity!r}")
 
 
 def huber(x: Float[Array, "*s"], delta: float) -> Float[Array, "*s"]:

@@ -311,3 +311,41 @@ def test_bad_input_errors():
         tcc.alignment_loss(embs[0], cycles)
     with pytest.raises(ValueError, match=r"v: expected \[steps, 5\]"):
         tcc.cycle_loss(embs[0], embs[1, :, :2])
+
+
+# ----------------------------------------------------------------------------- parameter object
+
+def test_one_parameter_object_for_both_losses_and_the_config():
+    """`TCCLoss` (or the `TCCConfig` that extends it) passed whole gives what its fields spelled
+    as keywords give; keywords replace fields of a passed object; unknown names are refused."""
+    from tcat2m_jax.config import TCCConfig
+
+    embs, cycles = _x((3, 4, 5), seed=3), tcc.all_ordered_pairs(3)
+    params = tcc.TCCLoss(loss_type="regression_huber_var", similarity="cosine", temperature=0.3,
+                         huber_delta=0.2, normalize_embeddings=True)
+    config = TCCConfig(loss_type="regression_huber_var", similarity="cosine", temperature=0.3,
+                       huber_delta=0.2, normalize_embeddings=True, layout="all_pairs")
+    assert isinstance(config, tcc.TCCLoss)
+    spelled = dict(loss_type="regression_huber_var", similarity="cosine", temperature=0.3,
+                   huber_delta=0.2, normalize_embeddings=True)
+
+    @jax.jit
+    def losses(x):
+        return dict(params=tcc.alignment_loss(x, cycles, params),
+                    config=tcc.alignment_loss(x, cycles, config),
+                    spelled=tcc.alignment_loss(x, cycles, **spelled),
+                    default=tcc.alignment_loss(x, cycles),
+                    replaced=tcc.alignment_loss(x, cycles, params, temperature=0.1,
+                                                loss_type="regression_mse_var", similarity="l2",
+                                                huber_delta=0.1, normalize_embeddings=False),
+                    cycle=tcc.cycle_loss(x[0], x[1], params),
+                    cycle_spelled=tcc.cycle_loss(x[0], x[1], **spelled))
+
+    out = losses(embs)
+    assert float(out["params"]) == float(out["config"]) == float(out["spelled"])
+    assert float(out["replaced"]) == float(out["default"]) != float(out["params"])
+    assert float(out["cycle"]) == float(out["cycle_spelled"])
+    with pytest.raises(ValueError, match=r"TCC loss: unknown parameters \['temprature'\]"):
+        tcc.alignment_loss(embs, cycles, temprature=0.2)
+    with pytest.raises(ValueError, match="params: expected a TCCLoss, got dict"):
+        tcc.cycle_loss(embs[0], embs[1], {"temperature": 0.2})
