@@ -5,7 +5,7 @@ in v (softmax of similarities, divided by the embedding size D and the temperatu
 and finally scores the start sequence's steps against the last soft neighbour. Those cycle-back
 logits give the loss (`tcc_terms.step_terms`): classification, or regression of the index.
 
-Four formulations of the same loss, chosen by `alignment_loss(method=...)`:
+Three formulations of the same loss, chosen by `alignment_loss(method=...)`:
 
 * ``"direct"``: forms every soft neighbour [N, D] (the official code's formulation). Per
   L-cycle L similarity and L - 1 soft-neighbour contractions of 2 N^2 D FLOPs each:
@@ -22,21 +22,19 @@ Four formulations of the same loss, chosen by `alignment_loss(method=...)`:
   B^2 ordered pairs without gathers, then weighted by how often each pair occurs in `cycles`.
   For the official all-pairs batch this is 2 (B N)^2 D + 4 B^2 N^3 forward instead of
   6 B^2 N^2 D, as one large matmul instead of thousands of small ones.
-* ``"blocks"``: the Gram formulation computing only the blocks the cycles use: per cycle L
-  cross blocks (2 L N^2 D) plus the B self-Gram blocks (2 B N^2 D). Cost grows with P, memory is
-  O(P N^2 + B N^2) with no [B, B, N, N] or [B, B, N, D] intermediate: the choice for
-  same-category cycles (P ~ B).
 ``"auto"`` (`_resolve_method`): "pairs" for 2-cycles without `starts` when 4 P >= B^2 (e.g. the
 official all-pairs layout); else "direct" when P L <= 2 B (sparse cycles, each sequence in about
-L of them, as the category sampler builds: the paper's layout); else "gram" when B^2 <= P L,
-else "blocks". All are exact rewritings of each other (the tests compare them in float64 to
-1e-12).
+L of them, as the category sampler builds: the paper's layout); else "gram". All are exact
+rewritings of each other (the tests compare them in float64 to 1e-12). Measured
+(`benchmarks/tcc_cost.py`, docs/performance.md): "pairs" 11-19x the official all-pairs loss;
+"direct" the faster for category pairs (B = 256); "gram" 7.8x "direct" for 2048 random
+3-cycles of B = 64 and 1.15x at 256 (the "cycles3" rows).
 
 Cost growth, forward + backward ~ 3x forward (matmul FLOPs; `benchmarks/tcc_cost.py` counts
-them): pairs ~ 4 (B N)^2 D + 12 B^2 N^3; gram ~ 4 (B N)^2 D + 12 P (L - 1) N^3; blocks ~
-6 P L N^2 D + 6 B N^2 D + 12 P (L - 1) N^3; direct ~ 3 (2 L - 1) 2 P N^2 D. Memory of
-pairs/gram ~ 4 B^2 N^2 bytes (f32) for the Gram plus per-cycle buffers of P N^2 (chunk with
-`chunk_size` to cap them); blocks O(P N^2); direct O(P N D).
+them): pairs ~ 4 (B N)^2 D + 12 B^2 N^3; gram ~ 4 (B N)^2 D + 12 P (L - 1) N^3; direct ~
+3 (2 L - 1) 2 P N^2 D. Memory of pairs/gram ~ 4 B^2 N^2 bytes (f32) for the Gram (67 MB at
+B = 256, N = 16) plus per-cycle buffers of P N^2 (chunk with `chunk_size` to cap them); direct
+O(P N D).
 
 Official code semantics (`shared/golden/README.md`, section "TCC"): l2 similarity as
 |a|^2 + |b|^2 - 2 a.b clamped at >= 0 (the stochastic path does not clamp; the clamp only acts
@@ -65,7 +63,7 @@ from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 from tcat2m_jax.ops.tcc_params import Similarity, TCCLoss, check_similarity, loss_params
 from tcat2m_jax.ops.tcc_terms import step_terms
 
-Method = Literal["auto", "pairs", "gram", "blocks", "direct"]
+Method = Literal["auto", "pairs", "gram", "direct"]
 
 __all__ = [
     "all_ordered_pairs", "alignment_loss", "batch_gram", "cycle_logits", "cycle_loss",
@@ -329,10 +327,10 @@ def _resolve_method(method: str, batch_size: int, cycles_shape: tuple[int, int],
         return "pairs"
     if p * length <= 2 * batch_size:
         # Sparse cycles (each sequence in about L of them, as the category sampler builds):
-        # nothing to share through a Gram matrix; the direct form was the faster one at the
-        # paper's batch (benchmarks/tcc_cost.py, B=256: 0.060 s direct vs 0.084 s blocks).
+        # nothing to share through a Gram matrix; the direct form is the faster one at the
+        # paper's batch (benchmarks/tcc_cost.py, "category" rows).
         return "direct"
-    return "gram" if batch_size * batch_size <= p * length else "blocks"
+    return "gram"
 
 
 def _map(fn, xs, chunk: int | None, total: int):
@@ -495,23 +493,7 @@ def _gram(batch: _Batch, length: int, params: TCCLoss):
     return logits
 
 
-def _blocks(batch: _Batch, length: int, params: TCCLoss):
-    """The "blocks" formulation: only the Gram blocks a cycle uses (its L cross blocks; the B
-    self blocks once)."""
-    selfg_all = jnp.einsum("and,amd->anm", batch.x, batch.x)  # [B, N, N]
-    nxt = (np.arange(length) + 1) % length
-    kw = dict(similarity=params.similarity, temperature=params.temperature, dim=batch.x.shape[2])
-
-    def logits(cycle, start, ms):
-        xc = batch.x[cycle]
-        cross = jnp.einsum("lnd,lmd->lnm", xc, xc[nxt])
-        return _gram_logits(list(cross), list(selfg_all[cycle]), list(batch.sq[cycle]), ms,
-                            start, **kw)
-
-    return logits
-
-
-_CYCLE_LOGITS = {"direct": _direct, "gram": _gram, "blocks": _blocks}
+_CYCLE_LOGITS = {"direct": _direct, "gram": _gram}
 
 
 def stochastic_alignment_loss(

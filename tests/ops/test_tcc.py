@@ -96,7 +96,7 @@ def test_shifted_sequence_regresses_to_the_shift():
 
 @pytest.mark.parametrize("similarity", ["l2", "cosine"])
 def test_formulations_are_exact_rewritings(similarity):
-    # float64: the Gram formulations ("pairs", "gram", "blocks") equal the direct one (which
+    # float64: the Gram formulations ("pairs", "gram") equal the direct one (which
     # forms every soft neighbour) to rounding, for 2- and 3-cycles, with masks.
     with jax.enable_x64(True):
         embs = _x((4, 6, 5), seed=2, dtype=jnp.float64)
@@ -107,7 +107,7 @@ def test_formulations_are_exact_rewritings(similarity):
 
         def all_methods(x):
             out = {}
-            methods = ("pairs", "gram", "blocks", "direct") if similarity == "l2" else (
+            methods = ("pairs", "gram", "direct") if similarity == "l2" else (
                 "pairs", "direct")
             for m in methods:
                 out[m] = jax.value_and_grad(lambda x, m=m: tcc.alignment_loss(
@@ -118,8 +118,8 @@ def test_formulations_are_exact_rewritings(similarity):
             if similarity == "l2":
                 out["pairs_chunked"] = jax.value_and_grad(lambda x: tcc.alignment_loss(
                     x, pairs, method="pairs", chunk_size=8, **kw))(x)
-                out["blocks_chunked3"] = jax.value_and_grad(lambda x: tcc.alignment_loss(
-                    x, tri, method="blocks", chunk_size=2, **kw))(x)
+                out["gram_chunked3"] = jax.value_and_grad(lambda x: tcc.alignment_loss(
+                    x, tri, method="gram", chunk_size=2, **kw))(x)
             return out
 
         out = jax.jit(all_methods)(embs)
