@@ -256,6 +256,16 @@ class GenerationConfig:
                self.topk_ratio)
         _check(self.temperature >= 0, "generation", "temperature", ">= 0", self.temperature)
 
+    def base_kwargs(self) -> dict[str, Any]:
+        """The keywords of `ops.sampling.masked_decode` / `masked_inpaint` these settings set."""
+        return dict(steps=self.steps, cond_scale=self.cond_scale, temperature=self.temperature,
+                    topk_ratio=self.topk_ratio, gumbel=self.gumbel_sample)
+
+    def residual_kwargs(self) -> dict[str, Any]:
+        """The keywords of `ops.sampling.residual_decode` these settings set."""
+        return dict(cond_scale=self.res_cond_scale, temperature=self.temperature,
+                    topk_ratio=self.topk_ratio)
+
 
 @dataclass(frozen=True, kw_only=True)
 class TextConfig:

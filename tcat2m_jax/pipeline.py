@@ -390,22 +390,11 @@ def _decode(split, codebook, codes):
     return nnx.merge(*split).decode_codes(codes, codebook)
 
 
-def base_settings(g: GenerationConfig) -> dict:
-    """The keywords of `masked_decode` / `masked_inpaint` that `g` sets."""
-    return dict(steps=g.steps, cond_scale=g.cond_scale, temperature=g.temperature,
-                topk_ratio=g.topk_ratio, gumbel=g.gumbel_sample)
-
-
-def residual_settings(g: GenerationConfig) -> dict:
-    """The keywords of `residual_decode` that `g` sets."""
-    return dict(cond_scale=g.res_cond_scale, temperature=g.temperature, topk_ratio=g.topk_ratio)
-
-
 @functools.partial(jax.jit, static_argnames=("generation",))
 def _inpaint_base(mask_split, key, cond, codes, fixed, lengths, *, generation: GenerationConfig):
     mask_model = nnx.merge(*mask_split)
     return masked_inpaint(key, mask_model.decode_fn(cond), codes, fixed, lengths,
-                          **base_settings(generation))
+                          **generation.base_kwargs())
 
 
 @functools.partial(jax.jit, static_argnames=("generation", "num_quantizers", "num_codes"))
@@ -414,7 +403,7 @@ def _residuals(res_split, key, cond, base, lengths, *, generation: GenerationCon
     res_model = nnx.merge(*res_split)
     return residual_decode(key, res_model.decode_fn(cond), base, lengths,
                            num_quantizers=num_quantizers, num_codes=num_codes,
-                           **residual_settings(generation))
+                           **generation.residual_kwargs())
 
 
 @functools.partial(jax.jit, static_argnames=(
@@ -429,10 +418,10 @@ def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len,
     k_base, k_res = jax.random.split(key)
     if fixed is None:
         base = masked_decode(k_base, mask_model.decode_fn(cond), tokens, seq_len=seq_len,
-                             equal_lengths=equal_lengths, **base_settings(generation))
+                             equal_lengths=equal_lengths, **generation.base_kwargs())
     else:
         base = masked_inpaint(k_base, mask_model.decode_fn(cond), codes[..., 0], fixed, tokens,
-                              **base_settings(generation))
+                              **generation.base_kwargs())
     all_codes = _residuals(res_split, k_res, cond, base, tokens, generation=generation,
                            num_quantizers=num_quantizers, num_codes=num_codes)
     valid = jnp.arange(seq_len)[None, :] < tokens[:, None]

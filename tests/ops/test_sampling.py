@@ -215,3 +215,25 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="2B"):
         masked_decode(jax.random.key(0), lambda ids, d: jnp.zeros((1, 4, K)), jnp.array([3]),
                       seq_len=4)
+
+
+def test_generation_config_keywords_are_the_samplers_parameters():
+    """`GenerationConfig.base_kwargs` / `residual_kwargs` (the pipeline's one static settings
+    argument, unpacked once) name parameters of the samplers, with the config's values."""
+    import inspect
+
+    from tcat2m_jax.config import GenerationConfig
+    from tcat2m_jax.ops import sampling
+
+    g = GenerationConfig(steps=3, cond_scale=2.5, res_cond_scale=1.5, temperature=0.5,
+                         topk_ratio=0.8, gumbel_sample=False)
+    for fn, kwargs in ((sampling.masked_decode, g.base_kwargs()),
+                       (sampling.masked_inpaint, g.base_kwargs()),
+                       (sampling.residual_decode, g.residual_kwargs())):
+        assert set(kwargs) <= set(inspect.signature(fn).parameters), fn.__name__
+    assert g.base_kwargs() == dict(steps=3, cond_scale=2.5, temperature=0.5, topk_ratio=0.8,
+                                   gumbel=False)
+    assert g.residual_kwargs() == dict(cond_scale=1.5, temperature=0.5, topk_ratio=0.8)
+    assert hash(g) == hash(GenerationConfig(steps=3, cond_scale=2.5, res_cond_scale=1.5,
+                                            temperature=0.5, topk_ratio=0.8,
+                                            gumbel_sample=False))  # a valid static argument
