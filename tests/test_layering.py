@@ -2,15 +2,16 @@
 
 Floors, lowest first; a module may import its own package and anything on a lower floor:
 
+    0.9 tcc_params                              the TCC loss's settings (config extends them)
     1  config, malloc, compile_cache, formats   foundations (`formats`: file readers, no Flax)
-    2  motion, ops                              pure math (no Flax)
+    2  motion, kernels -> ops                   pure math (no Flax); ops may use kernels
     3  nn                                       Flax modules, text encoders (`nn/text/`)
     4  data                                     datasets (MiniLM's word vectors through `nn.text`)
     5  io, eval, train                          side by side, one way: train may use eval and
                                                 io, eval may use io, io neither
     6  pipeline                                 the Python API
-    7  tcat2m_jax (its __init__), demo, cli_checks, serve   the package's face, the demo, CLI
-                                                checks, the HTTP server over the Python API
+    7  tcat2m_jax (its __init__), demo,         the package's face, the demo, the CLI's
+       cli_checks, config_overrides, serve      checks and --set, the HTTP server
     8  cli                                      the command line
 
 Every import counts, those inside functions too (a lazy import still runs when called), read
@@ -29,16 +30,17 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "tcat2m_jax"
 # Package (first name under tcat2m_jax, or a root module) -> floor. 5.x: one floor, ordered.
 FLOORS = {
-    "config": 1, "malloc": 1, "compile_cache": 1, "formats": 1,
-    "motion": 2, "ops": 2,
+    "config": 1, "malloc": 1, "compile_cache": 1, "formats": 1, "tcc_params": 0.9,
+    "motion": 2, "kernels": 2, "ops": 2.1,
     "nn": 3,
     "data": 4,
     "io": 5.0, "eval": 5.1, "train": 5.2,
     "pipeline": 6,
-    "": 7, "demo": 7, "cli_checks": 7, "serve": 7,  # "": the package's __init__
+    # "": the package's __init__
+    "": 7, "demo": 7, "cli_checks": 7, "serve": 7, "config_overrides": 7,
     "cli": 8,
 }
-NO_FLAX = ("formats", "motion", "ops")
+NO_FLAX = ("formats", "motion", "kernels", "ops", "tcc_params")
 # Arrows the floors allow that must still never be: (from package, to package, why).
 NEVER = [("pipeline", "train", "inference reads a run through io/run_dir.py, never training code")]
 
