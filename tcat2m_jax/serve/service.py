@@ -38,7 +38,11 @@ FORMATS = {
     "features.npy": ("application/octet-stream", "HumanML3D/KIT features [T, F] float32"),
     "gif": ("image/gif", "rendered animation"),
     "mp4": ("video/mp4", "rendered animation (needs the video extra)"),
+    "smpl.npz": ("application/octet-stream", "SMPL parameters, AMASS layout (HumanML3D runs)"),
 }
+# Download format -> (`io.motion_export` format, the file it writes beside the stem).
+EXPORTED = {"bvh": ("bvh", ".bvh"), "gif": ("gif", ".gif"), "mp4": ("mp4", ".mp4"),
+            "smpl.npz": ("smpl", "_smpl.npz")}
 
 
 @functools.cache
@@ -169,7 +173,8 @@ class Service:
 
     def info_formats(self) -> list[str]:
         """The download formats this installation writes (mp4 needs the video extra)."""
-        return [f for f in FORMATS if f != "mp4" or video_available()]
+        return [f for f in FORMATS if (f != "mp4" or video_available())
+                and (f != "smpl.npz" or self.data.dataset == "humanml3d")]
 
     # -- stored motions -----------------------------------------------------------------------
 
@@ -210,18 +215,17 @@ class Service:
             return _npy(joints), FORMATS[fmt][0], name
         if fmt == "features.npy":
             return _npy(features), FORMATS[fmt][0], name
+        if fmt == "smpl.npz" and motions.skeleton != "humanml3d":
+            raise RequestError(404, f"format smpl.npz: needs HumanML3D (SMPL) joints, this run's "
+                                    f"are {motions.skeleton}")
+        from tcat2m_jax.io.motion_export import export_motion
+
+        kind, suffix = EXPORTED[fmt]
         with tempfile.TemporaryDirectory(prefix="tcat2m-serve-") as tmp:
-            path = Path(tmp) / f"motion.{fmt}"
-            if fmt == "bvh":
-                from tcat2m_jax.io.export import write_bvh
-
-                write_bvh(joints, path, skeleton=motions.skeleton, fps=motions.fps)
-            else:
-                from tcat2m_jax.io.render import render_animation
-
-                render_animation(joints, path, fps=motions.fps, skeleton=motions.skeleton,
-                                 title=prompt)
-            return path.read_bytes(), FORMATS[fmt][0], name
+            stem = Path(tmp) / "motion"  # the files `Motions.save` writes (feet cleaned)
+            export_motion(stem, joints=joints, features=features, formats=(kind,),
+                          skeleton=motions.skeleton, fps=motions.fps, text=prompt)
+            return Path(f"{stem}{suffix}").read_bytes(), FORMATS[fmt][0], name
 
 
 def _npy(array: np.ndarray) -> bytes:

@@ -78,15 +78,12 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
         codes, lengths, cond = batch["codes"], batch["lengths"], batch["cond"]
         if stage == "mask":
             base = masked_decode(key, model.decode_fn(cond), lengths, seq_len=codes.shape[1],
-                                 steps=g.steps, cond_scale=g.cond_scale,
-                                 temperature=g.temperature, topk_ratio=g.topk_ratio,
-                                 gumbel=g.gumbel_sample)
+                                 **g.base_kwargs())
             out = jnp.full(codes.shape, -1, jnp.int32).at[..., 0].set(base)
         else:
             out = residual_decode(key, model.decode_fn(cond), jnp.maximum(codes[..., 0], 0),
                                   lengths, num_quantizers=vq.num_quantizers,
-                                  num_codes=vq.num_codes, cond_scale=g.res_cond_scale,
-                                  temperature=g.temperature, topk_ratio=g.topk_ratio)
+                                  num_codes=vq.num_codes, **g.residual_kwargs())
         valid = jnp.arange(codes.shape[1])[None, :, None] < lengths[:, None, None]
         return nnx.merge(*vq_split).decode_codes(jnp.where(valid, out, -1), codebooks.codebook)
 

@@ -74,12 +74,7 @@ def vq_loss(params, model_state, codebooks, motion, cycles, keys, num_active, *,
                                      ric_weight=tr.ric_weight)
     terms = {"recon": rec["recon"], "ric": rec["ric"], "commit": out["commit_loss"]}
     if tr.tcc_weight > 0:
-        terms["tcc"] = alignment_loss(
-            out["tcc_embs"], cycles, loss_type=tcc.loss_type, similarity=tcc.similarity,
-            temperature=tcc.temperature, label_smoothing=tcc.label_smoothing,
-            variance_lambda=tcc.variance_lambda, huber_delta=tcc.huber_delta,
-            normalize_indices=tcc.normalize_indices,
-            normalize_embeddings=tcc.normalize_embeddings)
+        terms["tcc"] = alignment_loss(out["tcc_embs"], cycles, tcc)  # TCCConfig is a TCCLoss
     else:
         terms["tcc"] = jnp.zeros((), jnp.float32)
     total = (tr.recon_weight * terms["recon"] + tr.ric_weight * terms["ric"]

@@ -115,27 +115,38 @@ def test_edit_by_reference_and_by_features_keeps_the_frames_outside_the_range(li
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 def test_downloads_are_the_package_formats_of_the_stored_motion(live, tmp_path):
     from tcat2m_jax.io.export import JOINT_NAMES, bvh_forward_kinematics, read_bvh
+    from tcat2m_jax.io.motion_export import export_motion
 
     doc = live.json("/api/generate", {"prompt": "a person waves", "length": 60, "seed": 3})[1]
     sample = doc["samples"][0]
     joints = decode_array(sample["joints"], "joints")
+    features = decode_array(sample["features"], "features")
     files = {}
     for fmt, url in sample["downloads"].items():
         status, headers, content = live.request(url)
         assert status == 200, (fmt, content[:200])
         assert headers["Content-Disposition"] == f'attachment; filename="{doc["id"]}_0.{fmt}"'
         files[fmt] = content
+    assert {"bvh", "joints.npy", "features.npy", "gif", "smpl.npz"} <= set(files)
     np.testing.assert_array_equal(np.load(io.BytesIO(files["joints.npy"])), joints)
-    assert np.load(io.BytesIO(files["features.npy"])).shape == (60, 263)
-    (tmp_path / "m.bvh").write_bytes(files["bvh"])
+    np.testing.assert_array_equal(np.load(io.BytesIO(files["features.npy"])), features)
+    # The BVH and SMPL files are the ones `Motions.save` writes for this motion (feet cleaned
+    # from its contact channels): the BVH byte for byte, the SMPL arrays exactly.
+    export_motion(tmp_path / "m", joints=joints, features=features, formats=("bvh", "smpl"),
+                  skeleton="humanml3d", fps=doc["fps"], text="a person waves")
+    assert files["bvh"] == (tmp_path / "m.bvh").read_bytes()
+    with np.load(io.BytesIO(files["smpl.npz"])) as got, np.load(tmp_path / "m_smpl.npz") as want:
+        assert sorted(got.files) == sorted(want.files)
+        for key in want.files:
+            np.testing.assert_array_equal(got[key], want[key])
     bvh = read_bvh(tmp_path / "m.bvh")
     order = [bvh["names"].index(name) for name in JOINT_NAMES["humanml3d"]]  # file -> ours
     fk = bvh_forward_kinematics(bvh)[:, order]
     assert fk.shape == joints.shape
-    # Frame 0 is the rest pose and the root's channels are positions: both exact (the other
-    # frames keep frame 0's bone lengths, which a generated motion does not keep exactly).
-    np.testing.assert_allclose(fk[0], joints[0], atol=1e-4)
-    np.testing.assert_allclose(fk[:, 0], joints[:, 0], atol=1e-4)
+    # One length per bone over the motion and the feet pinned: close to the joints, not exact.
+    assert float(np.mean(np.linalg.norm(fk - joints, axis=-1))) < 0.05
+    with np.load(io.BytesIO(files["smpl.npz"])) as smpl:
+        assert smpl["poses"].shape == (60, 156) and smpl["trans"].shape == (60, 3)
     assert files["gif"][:6] == b"GIF89a"
     if "mp4" in files:
         assert files["mp4"][4:8] == b"ftyp"
