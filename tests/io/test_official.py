@@ -98,6 +98,7 @@ def test_generate_from_the_imported_run(t2m_run, tmp_path, capsys):
     assert np.all(np.isfinite(features))
 
 
+@pytest.mark.slow  # a training run
 def test_training_an_imported_run_fine_tunes_the_released_weights(golden, tmp_path):
     """A stage with an imported final/ and no checkpoints starts from the released module: one
     step (its warmed-up learning rate is lr / warmup_steps = 1e-7) leaves every weight within

@@ -16,6 +16,8 @@ from tcat2m_jax.io.run_dir import load_evaluator_run, weights_digest
 from tcat2m_jax.train.evaluator_loop import train_evaluator
 from tcat2m_jax.train.logging import read_jsonl
 
+pytestmark = pytest.mark.slow  # training runs (the fast tier leaves them out)
+
 SMALL = dict(dim_text_hidden=32, dim_motion_hidden=32, dim_movement_enc_hidden=32,
              dim_movement_latent=32, dim_coemb_hidden=32, batch_size=16, movement_steps=30,
              num_steps=200, learning_rate=2e-3, log_every=10, checkpoint_every=100,

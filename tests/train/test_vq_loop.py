@@ -20,6 +20,8 @@ from tcat2m_jax.train.vq_loop import train_vq
 sys.path.insert(0, str(Path(__file__).parent))
 from _micro import micro_config  # noqa: E402
 
+pytestmark = pytest.mark.slow  # training runs (the fast tier leaves them out)
+
 
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory) -> Path:

@@ -21,6 +21,8 @@ from tcat2m_jax.train.workdir_lock import LOCK_NAME, WorkdirLockedError, stage_l
 sys.path.insert(0, str(Path(__file__).parent))
 import _toy  # noqa: E402
 
+pytestmark = pytest.mark.slow  # training runs (the fast tier leaves them out)
+
 ROOT = Path(__file__).resolve().parents[2]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), JAX_PLATFORMS="cpu")
 
