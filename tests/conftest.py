@@ -57,6 +57,26 @@ def tiny_run(tmp_path_factory):
     return _shared_run.build(shared / "tcat2m_shared_run")
 
 
+@pytest.fixture
+def bare_run(tmp_path, monkeypatch):
+    """A run directory with only its config.json; loading its models fails the test, so a CLI
+    case that uses it must be refused before the pipeline is loaded."""
+    import json
+
+    from tcat2m_jax import pipeline
+    from tcat2m_jax.config import load_config
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(load_config("tiny").to_dict()))
+
+    def no_load(*args, **kwargs):
+        raise AssertionError("the pipeline was loaded before the arguments were checked")
+
+    monkeypatch.setattr(pipeline, "load", no_load)
+    return run
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests that need the shared trained run (minutes to build once) are `slow`: the fast tier
     `pytest -m "not slow"` leaves them out; CI runs everything."""

@@ -54,26 +54,6 @@ def test_steps_must_be_positive(capsys):
 # arguments checked before anything heavy is loaded (cli_checks.py), one line per failure
 
 
-@pytest.fixture
-def bare_run(tmp_path, monkeypatch):
-    """A run directory with only its config.json; loading its models fails the test, so every
-    case below is refused before the pipeline is loaded."""
-    import json
-
-    from tcat2m_jax import pipeline
-    from tcat2m_jax.config import load_config
-
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "config.json").write_text(json.dumps(load_config("tiny").to_dict()))
-
-    def no_load(*args, **kwargs):
-        raise AssertionError("the pipeline was loaded before the arguments were checked")
-
-    monkeypatch.setattr(pipeline, "load", no_load)
-    return run
-
-
 def _files(tmp_path):
     import numpy as np
 

@@ -21,23 +21,6 @@ from tcat2m_jax import cli
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture
-def bare_run(tmp_path, monkeypatch):
-    """A run directory with only its config.json; loading its models fails the test."""
-    from tcat2m_jax import pipeline
-    from tcat2m_jax.config import load_config
-
-    run = tmp_path / "run"
-    run.mkdir()
-    (run / "config.json").write_text(json.dumps(load_config("tiny").to_dict()))
-
-    def no_load(*args, **kwargs):
-        raise AssertionError("the pipeline was loaded before the arguments were checked")
-
-    monkeypatch.setattr(pipeline, "load", no_load)
-    return run
-
-
 @pytest.mark.parametrize("args, message", [
     (["--host", "0.0.0.0"], "--host 0.0.0.0: not a loopback address; serving it lets other "
                             "machines run the model: add --allow-remote"),
