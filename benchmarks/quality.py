@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -155,7 +157,9 @@ def markdown(rows: list[dict[str, Any]], evaluator: dict[str, Any], s: dict[str,
 
 def main() -> None:
     def extra(p):
-        p.add_argument("--workdir", default="/tmp/tcat2m_quality")
+        p.add_argument("--workdir", default=None,
+                       help="resume from / keep the runs here (default: /tmp/tcat2m_quality for "
+                            "a full run; a new temporary folder, removed after, for --smoke)")
         p.add_argument("--seeds", type=int, default=3)
         p.add_argument("--clips-per-category", type=int, default=30)
         p.add_argument("--vq-steps", type=int, default=300)
@@ -174,7 +178,11 @@ def main() -> None:
     from tcat2m_jax.train.evaluator_loop import train_evaluator
 
     s = sizes(args.smoke, args)
-    root = Path(args.workdir) / ("smoke" if args.smoke else "full")
+    scratch = None
+    if args.workdir is None and args.smoke:  # never resume a smoke run written by older code
+        scratch = tempfile.mkdtemp(prefix="tcat2m_quality_smoke_")
+    workdir = scratch or args.workdir or "/tmp/tcat2m_quality"
+    root = Path(workdir) / ("smoke" if args.smoke else "full")
     enable_compilation_cache(root / "xla")
     t_start = time.perf_counter()
     data = root / "data"
@@ -214,6 +222,8 @@ def main() -> None:
     print(table, file=sys.stderr)
     _common.emit("quality", args, [{"case": "tcc_experiment", "sizes": s, "rows": rows,
                                     "evaluator": ev, "runs": runs, "timings": timings}])
+    if scratch is not None:
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 if __name__ == "__main__":
