@@ -40,9 +40,8 @@ FORMATS = {
     "mp4": ("video/mp4", "rendered animation (needs the video extra)"),
     "smpl.npz": ("application/octet-stream", "SMPL parameters, AMASS layout (HumanML3D runs)"),
 }
-# Download format -> (`io.motion_export` format, the file it writes beside the stem).
-EXPORTED = {"bvh": ("bvh", ".bvh"), "gif": ("gif", ".gif"), "mp4": ("mp4", ".mp4"),
-            "smpl.npz": ("smpl", "_smpl.npz")}
+# Download format -> the `io.motion_export` format that writes it.
+EXPORTED = {"bvh": "bvh", "gif": "gif", "mp4": "mp4", "smpl.npz": "smpl"}
 
 
 @functools.cache
@@ -215,17 +214,18 @@ class Service:
             return _npy(joints), FORMATS[fmt][0], name
         if fmt == "features.npy":
             return _npy(features), FORMATS[fmt][0], name
-        if fmt == "smpl.npz" and motions.skeleton != "humanml3d":
-            raise RequestError(404, f"format smpl.npz: needs HumanML3D (SMPL) joints, this run's "
-                                    f"are {motions.skeleton}")
-        from tcat2m_jax.io.motion_export import export_motion
+        from tcat2m_jax.io.motion_export import export_files, export_motion
 
-        kind, suffix = EXPORTED[fmt]
+        kind = EXPORTED[fmt]
         with tempfile.TemporaryDirectory(prefix="tcat2m-serve-") as tmp:
             stem = Path(tmp) / "motion"  # the files `Motions.save` writes (feet cleaned)
-            export_motion(stem, joints=joints, features=features, formats=(kind,),
-                          skeleton=motions.skeleton, fps=motions.fps, text=prompt)
-            return Path(f"{stem}{suffix}").read_bytes(), FORMATS[fmt][0], name
+            try:
+                export_motion(stem, joints=joints, features=features, formats=(kind,),
+                              skeleton=motions.skeleton, fps=motions.fps, text=prompt)
+            except ValueError as e:  # e.g. SMPL parameters of a KIT skeleton
+                raise RequestError(404, f"format {fmt}: {e}") from None
+            (path,) = export_files(stem, (kind,))
+            return path.read_bytes(), FORMATS[fmt][0], name
 
 
 def _npy(array: np.ndarray) -> bytes:
