@@ -59,14 +59,16 @@ class AffineMemory(NamedTuple):
 
 def project_memory(inputs: jax.Array, kernel: jax.Array,
                    bias: jax.Array | None) -> jax.Array | AffineMemory:
-    """The memory inputs @ kernel + bias: formed (plain kernels) or as an `AffineMemory` (cpu)."""
+    """The memory inputs [B, S, C] @ kernel [C, D] + bias [D]: formed as [B, S, D] (plain
+    kernels) or kept as an `AffineMemory` of the three (cpu)."""
     if cpu_kernels():
         return AffineMemory(inputs, kernel, bias)
     return linear(inputs, kernel, bias)
 
 
 def fold_affine(memory: AffineMemory, w: jax.Array, b: jax.Array | None) -> Weights:
-    """The map x -> (x W_pre + b_pre) W + b of the memory's inputs x as one (kernel, bias)."""
+    """The map x -> (x W_pre + b_pre) W + b of the memory's inputs x [.., C] as one (kernel
+    [C, E], bias [E]), for w [D, E] and b [E]."""
     pre_bias = memory.bias @ w if memory.bias is not None else 0.0
     folded = memory.kernel @ w  # [C, E]
     return folded, (pre_bias if b is None else b + pre_bias)

@@ -121,7 +121,8 @@ def _refine(poses, trans, rest, joints, steps_mask, learning_rate):
 
 
 def refine_fit(fit: SmplFit, joints, *, steps: int = 30, learning_rate: float = 0.01) -> SmplFit:
-    """A short jitted optax (Adam) fit of poses and translation to the joints, from `fit`.
+    """A short jitted optax (Adam) fit of poses and translation to the joints [T, 22, 3], from
+    `fit` (poses [T, 24, 3], trans [T, 3]); returns a `SmplFit` of the same shapes.
 
     Minimises the mean squared joint distance; `steps` rounds up to a multiple of 32 compiled
     steps (the extra ones are no-ops) so that step counts share a compile."""
