@@ -1,8 +1,8 @@
 """Foot clean-up: pin the feet the motion says are on the ground, with a short leg IK (numpy).
 
     clean_feet(joints [T, J, 3], contacts [T, 4], skeleton, *, threshold=0.5, blend=4,
-               min_frames=2, max_height=0.12, max_speed=2.4, max_travel=2.0, max_gap=None)
-        -> [T, J, 3]
+               min_frames=2, max_height=0.12, max_speed=2.4, max_travel=2.0, max_gap=None,
+               keep_root=False) -> [T, J, 3]
     contacts_from_features(features [T, F], skeleton) -> [T, 4]
 
 `contacts` are the model's own foot-contact channels (features 259:263 for HumanML3D; columns
@@ -11,19 +11,26 @@ left heel, left toe, right heel, right toe = `fid_l + fid_r`). For each foot:
 1. contact frames of a joint (heel or toe): its channel is above `threshold`, and, since a
    model's channel can be on while the foot swings, the joint is within `max_height` leg lengths
    of the clip's lowest foot joint and slower than `max_speed` leg lengths per second; runs
-   shorter than `min_frames` are dropped, and so are runs over which the joint travels more than
-   `max_travel` leg lengths (a figure gliding without steps: no pin the legs could reach);
-2. each run is pinned at the joint's mean position over it: the foot's correction is the pull of
-   the toe onto its pin while the toe is pinned (the heel lifts first), else the heel's;
-3. between two contacts at most `max_gap` frames apart (default one second) the correction eases
+   shorter than `min_frames` are dropped;
+2. unless `keep_root`, the root moves with the planted feet (`root_follow.py`): the whole body
+   shifts on the ground plane, eased over `blend` frames, so that the contact joints stop
+   drifting. A figure gliding over the floor on planted feet loses that travel, a figure that
+   steps loses the root's drift between steps; heights and the pose do not change. With
+   `keep_root` the root keeps the motion's trajectory and only the legs move;
+3. the contact frames are found again on these joints, and runs over which the joint still
+   travels more than `max_travel` leg lengths are dropped (with `keep_root`: a figure gliding
+   without steps, no pin the legs could reach); each run is pinned at the joint's mean position
+   over it: the foot's correction is the pull of the toe onto its pin while the toe is pinned
+   (the heel lifts first), else the heel's;
+4. between two contacts at most `max_gap` frames apart (default one second) the correction eases
    from the one to the next over the swing, where the foot is in the air; otherwise it eases in
    and out over `blend` frames (smoothstep);
-4. a two-bone IK on the leg (hip fixed, thigh and shin keep their lengths, the knee stays in the
+5. a two-bone IK on the leg (hip fixed, thigh and shin keep their lengths, the knee stays in the
    plane of its original bend) moves the ankle by the correction, as far as the leg reaches;
    every joint below the ankle moves with it.
 
-Nothing above the hips changes. The foot-skating ratio (`eval/physics.py`) measures the result
-(docs/animation.md).
+Above the hips only the ground-plane shift of step 2 changes. The foot-skating ratio
+(`eval/physics.py`) measures the result (docs/animation.md).
 """
 
 from __future__ import annotations
@@ -31,9 +38,13 @@ from __future__ import annotations
 import numpy as np
 
 from tcat2m_jax.motion.recover import feature_slices
+from tcat2m_jax.motion.root_follow import root_follow_shift
 from tcat2m_jax.motion.skeleton import Skeleton
 
 __all__ = ["clean_feet", "contacts_from_features", "leg_chains"]
+
+# Leg lengths per second under which a planted foot counts as standing (`root_follow.py`).
+_STILL = 0.12
 
 
 def contacts_from_features(features, skeleton: Skeleton) -> np.ndarray:
@@ -148,8 +159,11 @@ def _descendants(skeleton: Skeleton, j: int) -> list[int]:
 def clean_feet(joints, contacts, skeleton: Skeleton, *, threshold: float = 0.5,
                blend: int = 4, min_frames: int = 2, max_height: float = 0.12,
                max_speed: float = 2.4, max_travel: float = 2.0,
-               max_gap: int | None = None) -> np.ndarray:
-    """`joints [T, J, 3]` with the contact feet pinned (see the module). Returns a new array."""
+               max_gap: int | None = None, keep_root: bool = False) -> np.ndarray:
+    """`joints [T, J, 3]` with the contact feet pinned (see the module). Returns a new array.
+
+    `keep_root=True` keeps the root's trajectory (only the legs move, and a figure gliding on
+    planted feet keeps gliding); the default moves the whole body with the planted feet."""
     arr = np.asarray(joints, dtype=np.float64)
     if arr.ndim != 3 or arr.shape[1:] != (skeleton.joints_num, 3) or len(arr) < 2:
         raise ValueError(f"joints: expected shape [T >= 2, {skeleton.joints_num}, 3] for "
@@ -164,21 +178,34 @@ def clean_feet(joints, contacts, skeleton: Skeleton, *, threshold: float = 0.5,
         raise ValueError(f"blend >= 0 and min_frames >= 1 expected, got {blend}, {min_frames}")
     if max_gap is None:
         max_gap = int(round(skeleton.fps))
-    out = arr.copy()
     legs = leg_chains(skeleton)
     parents = np.maximum(np.asarray(skeleton.parents), 0)
     leg = np.mean([np.linalg.norm(arr[:, [k, a]] - arr[:, parents[[k, a]]], axis=-1).sum(-1)
                    for _, k, a, _ in legs])
-    feet = [j for *_, pair in legs for j in pair]
+    feet = [j for *_, pair in legs for j in pair]  # the contact channels' order
     floor = arr[:, feet, 1].min()
+
+    def contact(joints: np.ndarray, col: int) -> np.ndarray:
+        """`[T]` contact frames of foot joint `feet[col]` before the run checks (step 1)."""
+        pos = joints[:, feet[col]]
+        step = np.linalg.norm(np.diff(pos, axis=0), axis=-1)
+        speed = np.minimum(np.concatenate([step, step[-1:]]), np.concatenate([step[:1], step]))
+        return ((c[:, col] > threshold) & (pos[:, 1] - floor < max_height * leg)
+                & (speed < max_speed * leg / skeleton.fps))
+
+    if not keep_root:
+        planted = np.zeros((len(arr), 4), dtype=bool)
+        for col in range(4):
+            for s, e in _segments(contact(arr, col), min_frames):
+                planted[s:e, col] = True
+        shift = root_follow_shift(arr[:, feet].reshape(-1, 2, 2, 3), planted.reshape(-1, 2, 2),
+                                  blend=blend, still=_STILL * leg / skeleton.fps)
+        arr = arr + shift[:, None]
+    out = arr.copy()
     for side, (hip, knee, ankle, (heel, toe)) in enumerate(legs):
         pulls, knowns = [], []
         for col, j in ((2 * side, heel), (2 * side + 1, toe)):
-            step = np.linalg.norm(np.diff(arr[:, j], axis=0), axis=-1)
-            speed = np.minimum(np.concatenate([step, step[-1:]]), np.concatenate([step[:1], step]))
-            on = ((c[:, col] > threshold) & (arr[:, j, 1] - floor < max_height * leg)
-                  & (speed < max_speed * leg / skeleton.fps))
-            pull, known = _pinned_shift(arr[:, j], on, min_frames=min_frames,
+            pull, known = _pinned_shift(arr[:, j], contact(arr, col), min_frames=min_frames,
                                         max_travel=max_travel * leg)
             pulls.append(pull)
             knowns.append(known)

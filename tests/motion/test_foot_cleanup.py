@@ -1,5 +1,7 @@
 """Foot clean-up: sliding stance feet pinned (the skating ratio falls), legs keep their lengths,
-nothing above the hips moves, no contact means no change, clear errors."""
+the body above the hips moves only with the root on the ground plane (not at all with
+`keep_root`), a figure gliding on planted feet stands still, real clips barely move, no contact
+means no change, clear errors."""
 
 from __future__ import annotations
 
@@ -42,33 +44,96 @@ def _contact_skating(joints, contacts) -> float:
     return float((both & (slide > 0.025)).sum() / max(both.sum(), 1))
 
 
-def test_sliding_stance_feet_are_pinned():
+def _upper(joints):
+    return joints[:, [j for j in range(22) if j not in (4, 5, 7, 8, 10, 11)]]
+
+
+def _glide(joints, speed: float):
+    """`joints` carried over the floor at `speed` m per frame (x, with a sway in z)."""
+    t = np.arange(len(joints))
+    out = joints.copy()
+    out[..., 0] += speed * t[:, None]
+    out[..., 2] += 0.05 * np.sin(t / 10.0)[:, None]
+    return out
+
+
+@pytest.mark.parametrize("keep_root", [False, True])
+def test_sliding_stance_feet_are_pinned(keep_root):
     before, after, in_contact = [], [], []
     for seed, category in enumerate(("walk", "run", "turn", "walk")):
         feats, joints = _skating_motion(seed, category, 0.02)
         contacts = contacts_from_features(feats, HUMANML3D)
-        cleaned = clean_feet(joints, contacts, HUMANML3D)
+        cleaned = clean_feet(joints, contacts, HUMANML3D, keep_root=keep_root)
         before.append(float(foot_skating_ratio(joints)))
         after.append(float(foot_skating_ratio(cleaned)))
         in_contact.append((_contact_skating(joints, contacts), _contact_skating(cleaned, contacts)))
-        # Legs keep their bone lengths; the body above the hips is untouched.
+        # Legs keep their bone lengths; the body above the hips is untouched, or (the root
+        # following the feet) moved as one on the ground plane.
         np.testing.assert_allclose(_bones(cleaned), _bones(joints), atol=1e-9)
-        upper = [j for j in range(22) if j not in (4, 5, 7, 8, 10, 11)]
-        np.testing.assert_array_equal(cleaned[:, upper], joints[:, upper])
+        moved = _upper(cleaned) - _upper(joints)
+        if keep_root:
+            assert np.array_equal(moved, np.zeros_like(moved))
+        else:
+            np.testing.assert_allclose(moved, np.broadcast_to(moved[:, :1], moved.shape),
+                                       atol=1e-12)
+            assert np.array_equal(_upper(cleaned)[..., 1], _upper(joints)[..., 1])
+            assert np.abs(moved[:, 0, [0, 2]]).max() > 0.05
     # Where the channels say "contact" the slides are gone; what stays is the swing foot
     # skimming the floor just before it lands (the metric counts it too).
     assert all(b > 0.1 for b, _ in in_contact) and all(a < 0.02 for _, a in in_contact), in_contact
     assert np.mean(before) > 0.3 and np.mean(after) < 0.5 * np.mean(before), (before, after)
 
 
-def test_no_contact_or_gliding_leaves_the_motion_alone():
+def test_a_figure_gliding_on_planted_feet_stands_still():
+    # A standing figure whose channels say both feet are down, carried 3.5 cm per frame over
+    # the floor (how the tiny demo model's generations move).
+    joints = generate_clip(np.random.default_rng(0), "wave").joints.astype(np.float64)
+    contacts = contacts_from_features(np.array(_features(jnp.asarray(joints))), HUMANML3D)
+    assert (contacts > 0.5).all()
+    joints = joints[:-1]
+    glide = _glide(joints, 0.035)
+    cleaned = clean_feet(glide, contacts, HUMANML3D)
+    toes = cleaned[:, [10, 11]][..., [0, 2]]
+    assert np.linalg.norm(np.diff(toes, axis=0), axis=-1).max() < 0.005
+    before, after = float(foot_skating_ratio(glide)), float(foot_skating_ratio(cleaned))
+    assert before > 0.9 and after < before / 3, (before, after)
+    # The glide is taken out of the root's path; above the hips, heights and the pose are kept.
+    np.testing.assert_allclose(cleaned[:, 0, [0, 2]], joints[:, 0, [0, 2]], atol=0.01)
+    assert np.array_equal(_upper(cleaned)[..., 1], _upper(glide)[..., 1])
+    np.testing.assert_allclose(_upper(cleaned) - cleaned[:, :1], _upper(glide) - glide[:, :1],
+                               atol=1e-12)
+    # keep_root leaves the glide as it is: no pin the legs could reach.
+    np.testing.assert_array_equal(clean_feet(glide, contacts, HUMANML3D, keep_root=True), glide)
+
+
+def test_no_contact_or_gliding_with_keep_root_leaves_the_motion_alone():
     feats, joints = _skating_motion(0, "walk", 0.02)
-    np.testing.assert_array_equal(clean_feet(joints, np.zeros((len(joints), 4)), HUMANML3D),
-                                  joints)
+    for keep_root in (False, True):
+        np.testing.assert_array_equal(
+            clean_feet(joints, np.zeros((len(joints), 4)), HUMANML3D, keep_root=keep_root),
+            joints)
     # A figure gliding over the floor without steps, all channels on: no reachable pin.
     glide = np.repeat(joints[:1], 80, axis=0)
     glide[:, :, 0] += np.linspace(0.0, 4.0, 80)[:, None]
-    np.testing.assert_array_equal(clean_feet(glide, np.ones((80, 4)), HUMANML3D), glide)
+    np.testing.assert_array_equal(clean_feet(glide, np.ones((80, 4)), HUMANML3D, keep_root=True),
+                                  glide)
+
+
+def test_real_clips_barely_move(shared_data):
+    # Ground truth: the root follows only the mocap's own creep of the planted feet.
+    base = shared_data / "humanml3d"
+    for path in sorted((base / "new_joints").glob("*.npy")):
+        joints = np.load(path).astype(np.float64)
+        contacts = contacts_from_features(np.load(base / "new_joint_vecs" / path.name), HUMANML3D)
+        cleaned = clean_feet(joints, contacts, HUMANML3D)
+        kept = clean_feet(joints, contacts, HUMANML3D, keep_root=True)
+        root = cleaned[:, 0] - kept[:, 0]
+        assert np.linalg.norm(np.diff(root, axis=0), axis=-1).max() < 0.015, path.name
+        travel = [np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=-1).sum()
+                  for j in (joints, cleaned)]
+        assert abs(travel[1] - travel[0]) <= 0.1 * travel[0], (path.name, travel)
+        assert foot_skating_ratio(cleaned) <= foot_skating_ratio(kept) + 0.03, path.name
+        assert np.array_equal(cleaned[:, 0, 1], joints[:, 0, 1])
 
 
 def test_contacts_of_features_minus_one_frame_and_kit():
