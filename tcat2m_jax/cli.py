@@ -554,6 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="SMPL / SMPL-H / SMPL-X model .npz (needed for mesh)")
     p.add_argument("--no-clean-feet", action="store_true",
                    help="keep the feet as they are (features only: the contact channels)")
+    p.add_argument("--keep-root", action="store_true",
+                   help="clean the feet without moving the root: it keeps its path (by "
+                        "default it follows the planted feet, removing travel they glide)")
     p.add_argument("--overwrite", action="store_true", help="replace existing files")
     p.set_defaults(func=cmd_export)
 
@@ -795,6 +798,8 @@ def cmd_export(args: argparse.Namespace) -> int:
                        f"[T, {skeleton.joints_num}, 3] joints, got shape {data.shape}")
     if "mesh" in args.to and args.body_model is None:
         raise CLIError("--to mesh: needs --body-model MODEL.npz (SMPL / SMPL-H / SMPL-X)")
+    if args.keep_root and args.no_clean_feet:
+        raise CLIError("--keep-root: applies to the foot clean-up, which --no-clean-feet turns off")
     body = None
     if args.body_model is not None:
         from tcat2m_jax.motion.body_model import load_body_model
@@ -806,7 +811,7 @@ def cmd_export(args: argparse.Namespace) -> int:
                   overwrite=args.overwrite)
     entry = export_motion(stem, joints=data, features=features, formats=args.to,
                           skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
-                          clean_feet=not args.no_clean_feet)
+                          clean_feet=not args.no_clean_feet, keep_root=args.keep_root)
     _print_json(entry)
     return 0
 

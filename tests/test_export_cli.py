@@ -41,6 +41,7 @@ def test_export_command(shared_data, tmp_path, capsys):
                      "--out", str(tmp_path / "x")]) == 0
     entry = json.loads(capsys.readouterr().out)
     assert entry["bvh"].endswith("m.bvh") and entry["smpl"].endswith("m_smpl.npz")
+    assert entry["root_follows_feet"] is True
     # An existing file is not replaced; a mesh needs a body model; a bad format is named.
     assert cli.main(["export", str(tmp_path / "m.npy"), "--to", "bvh",
                      "--out", str(tmp_path / "x")]) == 2
@@ -52,6 +53,12 @@ def test_export_command(shared_data, tmp_path, capsys):
     assert cli.main(["export", str(tmp_path / "m.npy"), "--to", "mesh", "--out",
                      str(tmp_path / "y"), "--body-model", str(tmp_path / "nope.npz")]) == 2
     assert "no such file" in capsys.readouterr().err
+    assert cli.main(["export", str(tmp_path / "m.npy"), "--to", "bvh", "--out",
+                     str(tmp_path / "w"), "--keep-root", "--no-clean-feet"]) == 2
+    assert "--keep-root: applies to the foot clean-up" in capsys.readouterr().err
+    assert cli.main(["export", str(tmp_path / "m.npy"), "--to", "bvh", "--out",
+                     str(tmp_path / "w"), "--keep-root"]) == 0
+    assert json.loads(capsys.readouterr().out)["root_follows_feet"] is False
     np.save(tmp_path / "bad.npy", np.zeros((5, 7)))
     assert cli.main(["export", str(tmp_path / "bad.npy"), "--to", "bvh",
                      "--out", str(tmp_path / "z")]) == 2

@@ -4,7 +4,7 @@
     parse_formats("bvh,smpl") -> tuple of formats (ValueError naming an unknown one)
     export_files(stem, formats) -> the paths `export_motion` writes for `stem`
     export_motion(stem, joints=..., features=None, formats=..., skeleton=..., fps=...,
-                  text=None, body_model=None, clean_feet=True) -> index entry (dict)
+                  text=None, body_model=None, clean_feet=True, keep_root=False) -> index entry
 
 Files of a motion `STEM` (`OUT/PREFIXii_SLUG`, `io/outputs.py`):
 
@@ -15,10 +15,12 @@ Files of a motion `STEM` (`OUT/PREFIXii_SLUG`, `io/outputs.py`):
     gif / mp4 / json   the stick-figure animation (`io/render.py`), joints as JSON
 
 With features (a generated motion), `clean_feet=True` pins the feet from the model's contact
-channels (`motion/foot_cleanup.py`) before the bvh, smpl and mesh exports; the npy, gif and json
-files keep the motion as generated. With a body model (`motion/body_model.py`), the smpl and
-mesh exports fit its betas to the motion's bone lengths and its rest joints are the IK's rest;
-the entry then reports the fitted body's mean joint error against the joints.
+channels (`motion/foot_cleanup.py`) before the bvh, smpl and mesh exports: the root follows the
+planted feet (a figure gliding on them loses that travel), or keeps its path with `keep_root`;
+the npy, gif and json files keep the motion as generated. With a body model
+(`motion/body_model.py`), the smpl and mesh exports fit its betas to the motion's bone lengths
+and its rest joints are the IK's rest; the entry then reports the fitted body's mean joint error
+against the joints.
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def _smpl_fit(joints: np.ndarray, body_model):
 
 def export_motion(stem, *, joints, formats, skeleton="humanml3d", fps: float = 20.0,
                   features=None, text: str | None = None, body_model=None,
-                  clean_feet: bool = True, gender: str = "neutral") -> dict:
+                  clean_feet: bool = True, keep_root: bool = False,
+                  gender: str = "neutral") -> dict:
     """Write the `formats` of one motion under `stem`; returns its index entry (see module)."""
     skel = get_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
     formats = parse_formats(formats)
@@ -90,8 +93,9 @@ def export_motion(stem, *, joints, formats, skeleton="humanml3d", fps: float = 2
         from tcat2m_jax.motion.foot_cleanup import clean_feet as pin_feet
         from tcat2m_jax.motion.foot_cleanup import contacts_from_features
 
-        animated = pin_feet(animated, contacts_from_features(features, skel), skel)
-        entry["feet_cleaned"] = True
+        animated = pin_feet(animated, contacts_from_features(features, skel), skel,
+                            keep_root=keep_root)
+        entry["feet_cleaned"], entry["root_follows_feet"] = True, not keep_root
     if "npy" in formats:
         if features is not None:
             np.save(f"{stem}.npy", np.asarray(features, np.float32))

@@ -87,3 +87,24 @@ def test_formats_and_errors(shared_data, tmp_path):
     with pytest.raises(ValueError, match="needs HumanML3D"):
         export_motion(tmp_path / "k", joints=np.zeros((4, 21, 3)), formats="smpl",
                       skeleton="kit")
+
+
+def test_foot_clean_up_moves_the_root_unless_keep_root(shared_data, tmp_path):
+    from tcat2m_jax.motion import recover_from_ric
+
+    feats = np.load(shared_data / "humanml3d" / "new_joint_vecs" / "012314.npy")[:60]
+    feats = feats.astype(np.float32)
+    glide = np.asarray(recover_from_ric(feats, 22), np.float64)
+    glide[..., 0] += 0.03 * np.arange(60)[:, None]  # carried over the floor on planted feet
+    trans = {}
+    for name, kw in (("raw", {"clean_feet": False}), ("keep", {"keep_root": True}),
+                     ("follow", {})):
+        entry = export_motion(tmp_path / name, joints=glide, features=feats, formats="smpl", **kw)
+        assert entry.get("root_follows_feet") == {"raw": None, "keep": False,
+                                                  "follow": True}[name]
+        trans[name] = read_smpl_npz(entry["smpl"])["trans"]
+    np.testing.assert_allclose(trans["keep"], trans["raw"], atol=1e-6)  # the root's own path
+    np.testing.assert_allclose(trans["follow"][:, 1], trans["raw"][:, 1], atol=1e-6)
+    travel = {k: np.linalg.norm(np.diff(v[:, [0, 2]], axis=0), axis=-1).sum()
+              for k, v in trans.items()}
+    assert travel["follow"] < 0.7 * travel["raw"], travel
