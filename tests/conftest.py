@@ -15,11 +15,29 @@ import pytest
 
 # A [B] divided by [B, 1] must raise, not silently become [B, B].
 jax.config.update("jax_numpy_rank_promotion", "raise")
-# The CLI's persistent compilation cache stays off in tests (hermetic; nothing written to ~),
-# except where tests/test_compile_cache.py turns it on in a temporary directory.
-os.environ.setdefault("TCAT2M_COMPILATION_CACHE", "off")
-
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def _test_compilation_cache() -> None:
+    """Compiled programs are kept between test runs (and shared by the xdist workers and the CLI
+    processes the tests start) in JAX's persistent compilation cache: `.cache/xla-tests` in the
+    repository, or `$TCAT2M_TEST_XLA_CACHE` (`off` disables it). Entries are keyed by the program,
+    the jax/jaxlib versions and the backend, so a changed program compiles again; a clean clone
+    starts empty. Nothing is written outside the repository unless the variable says so."""
+    setting = os.environ.get("TCAT2M_TEST_XLA_CACHE", str(ROOT / ".cache" / "xla-tests"))
+    if setting.strip().lower() in ("off", "0", "false", "no", "none"):
+        os.environ["TCAT2M_COMPILATION_CACHE"] = "off"
+        return
+    from tcat2m_jax.compile_cache import ENV, enable_compilation_cache
+
+    os.environ[ENV] = setting  # the CLI, in-process or a child process, uses the same one
+    enable_compilation_cache(setting)
+    # Unbounded (no LRU eviction): with a size limit JAX scans every entry of the directory on
+    # each write, under a lock, which costs more than the compiles it saves. A worker that reads
+    # an entry the other is still writing fails to decompress it and compiles instead.
+
+
+_test_compilation_cache()
 SHARED_DATA = Path(os.environ.get("TCAT2M_SHARED_DATA", ROOT.parent / "shared" / "data"))
 GOLDEN = Path(os.environ.get("TCAT2M_GOLDEN", ROOT.parent / "shared" / "golden"))
 

@@ -143,8 +143,11 @@ def test_downloads_are_the_package_formats_of_the_stored_motion(live, tmp_path):
     order = [bvh["names"].index(name) for name in JOINT_NAMES["humanml3d"]]  # file -> ours
     fk = bvh_forward_kinematics(bvh)[:, order]
     assert fk.shape == joints.shape
-    # One length per bone over the motion and the feet pinned: close to the joints, not exact.
-    assert float(np.mean(np.linalg.norm(fk - joints, axis=-1))) < 0.05
+    # One length per bone over the motion and the feet pinned: close to the joints, not exact,
+    # relative to the root (which follows the planted feet over the ground plane).
+    pose_error = np.linalg.norm((fk - fk[:, :1]) - (joints - joints[:, :1]), axis=-1)
+    assert float(np.mean(pose_error)) < 0.05
+    np.testing.assert_allclose(fk[:, 0, 1], joints[:, 0, 1], atol=0.05)  # heights kept
     with np.load(io.BytesIO(files["smpl.npz"])) as smpl:
         assert smpl["poses"].shape == (60, 156) and smpl["trans"].shape == (60, 3)
     assert files["gif"][:6] == b"GIF89a"
