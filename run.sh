@@ -25,11 +25,21 @@ setup() {
 }
 
 # Every benchmark in --smoke mode, two at a time (compiling is mostly one core's work); a failing
-# one prints the end of its output, and the others still run.
+# one prints the end of its output, and the others still run. They share the tests' compilation
+# cache (the same tiny programs compile once); their timings only show that they run.
 smoke_benchmarks() {
   local logs
   logs=$(mktemp -d)
   export PY logs
+  if [ "${TCAT2M_TEST_XLA_CACHE:-}" != "off" ]; then
+    export JAX_COMPILATION_CACHE_DIR="${TCAT2M_TEST_XLA_CACHE:-$PWD/.cache/xla-tests}"
+    export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0 JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES=0
+  fi
+  # Compiled as the tests compile (tests/conftest.py), so the cache's entries match.
+  case "${XLA_FLAGS:-}" in
+    *xla_backend_optimization_level*) ;;
+    *) export XLA_FLAGS="${XLA_FLAGS:-} --xla_backend_optimization_level=0" ;;
+  esac
   if ! printf '%s\0' benchmarks/[!_]*.py | xargs -0 -n 1 -P 2 bash -c '
       log="$logs/$(basename "$1").log"
       echo "[run.sh] $1 --smoke" >&2

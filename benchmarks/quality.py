@@ -183,7 +183,10 @@ def main() -> None:
         scratch = tempfile.mkdtemp(prefix="tcat2m_quality_smoke_")
     workdir = scratch or args.workdir or "/tmp/tcat2m_quality"
     root = Path(workdir) / ("smoke" if args.smoke else "full")
-    enable_compilation_cache(root / "xla")
+    import jax
+
+    if not jax.config.jax_compilation_cache_dir:  # one the environment set (./run.sh test) stays
+        enable_compilation_cache(root / "xla")
     t_start = time.perf_counter()
     data = root / "data"
     if not (data / "all.txt").is_file():

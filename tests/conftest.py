@@ -9,9 +9,18 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
+# Tests compile with LLVM's optimisation of the machine code off: every XLA (HLO) pass still runs,
+# so the tests check the same programs, whose machine code runs slower and compiles faster; a
+# test run is mostly the compiling of small programs (docs/performance.md, "Test suite").
+# Benchmarks measure with XLA's default (`./run.sh test` runs their --smoke mode like the tests).
+# An `xla_backend_optimization_level` already in XLA_FLAGS is kept.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402 - after XLA_FLAGS, which the backend reads when it starts
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 # A [B] divided by [B, 1] must raise, not silently become [B, B].
 jax.config.update("jax_numpy_rank_promotion", "raise")
