@@ -33,14 +33,11 @@ def _test_compilation_cache() -> None:
     repository, or `$TCAT2M_TEST_XLA_CACHE` (`off` disables it). Entries are keyed by the program,
     the jax/jaxlib versions and the backend, so a changed program compiles again; a clean clone
     starts empty. Nothing is written outside the repository unless the variable says so."""
-    setting = os.environ.get("TCAT2M_TEST_XLA_CACHE", str(ROOT / ".cache" / "xla-tests"))
-    if setting.strip().lower() in ("off", "0", "false", "no", "none"):
-        os.environ["TCAT2M_COMPILATION_CACHE"] = "off"
-        return
     from tcat2m_jax.compile_cache import ENV, enable_compilation_cache
 
-    os.environ[ENV] = setting  # the CLI, in-process or a child process, uses the same one
-    enable_compilation_cache(setting)
+    # The CLI, in-process or a child process, reads the same variable (`off` included).
+    os.environ[ENV] = os.environ.get("TCAT2M_TEST_XLA_CACHE", str(ROOT / ".cache" / "xla-tests"))
+    enable_compilation_cache()
     # Unbounded (no LRU eviction): with a size limit JAX scans every entry of the directory on
     # each write, under a lock, which costs more than the compiles it saves. A worker that reads
     # an entry the other is still writing fails to decompress it and compiles instead.
