@@ -461,6 +461,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
 # rendering
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tcat2m_jax.train.curves import plot_run
+
+    for path in plot_run(args.run, args.out):
+        print(f"wrote {path}")
+    return 0
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -647,9 +655,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder for the dataset, the run and the samples")
     p.add_argument("--config", default="tiny", help="preset name or path to a config .py")
     p.add_argument("--clips-per-category", type=_positive_int("--clips-per-category"),
-                   default=6, help="synthetic clips per action (12 actions)")
-    p.add_argument("--steps", type=_positive_int("--steps"), default=None,
-                   help="override the training steps of every stage")
+                   default=30, help="synthetic clips per action (12 actions)")
+    p.add_argument("--steps", type=_positive_int("--steps"), default=3000,
+                   help="training steps of every stage (learning-rate milestones scaled "
+                        "with them)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data and the samples")
     _add_set_flag(p)
     p.set_defaults(func=cmd_demo)
@@ -706,6 +715,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="metrics JSON to write")
     _add_set_flag(p, "eval")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("plot", help="learning curves of a run (every stage's metrics.jsonl) "
+                                    "as PNG plots")
+    p.add_argument("run", type=Path, help="run directory")
+    p.add_argument("--out", type=Path, default=None,
+                   help="folder for <stage>.png (default RUN/plots/)")
+    p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("render", help="animate joints [T, J, 3] (or features [T, F]) as GIF/MP4, "
                                       "or a PNG strip of frames")
@@ -833,6 +849,7 @@ EXAMPLES = {
             "--run runs/demo/run --out edit/",
     "render": "tcat2m render out/sample00_joints.npy --out anim.gif --fps 20",
     "demo": "tcat2m demo --out runs/demo --steps 50",
+    "plot": "tcat2m plot runs/demo/run --out plots/",
     "eval": "tcat2m eval --run runs/x --data data/synth --evaluator-run runs/x --out metrics.json",
     "train-vq": "tcat2m train-vq --config tiny --data data/synth --workdir runs/x",
     "train-mask": "tcat2m train-mask --config tiny --data data/synth --workdir runs/x",

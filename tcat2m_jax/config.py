@@ -54,6 +54,8 @@ class DataConfig:
     window_size: int = 64  # VQ training windows
     num_categories: int = 110  # KIT: 52
     category_file: str | None = None  # user-supplied id -> category JSON mapping
+    # Root and foot-contact dims weigh this much more in normalised space (MoMask: 5).
+    feat_bias: float = 1.0
 
     def __post_init__(self):
         _check(self.dataset in ("humanml3d", "kit"), "data", "dataset", "'humanml3d' or 'kit'",
@@ -68,6 +70,7 @@ class DataConfig:
                "min_motion_length", "0 < min <= max_motion_length", self.min_motion_length)
         _check(self.num_categories >= 1, "data", "num_categories", ">= 1", self.num_categories)
         _check(self.fps > 0, "data", "fps", "> 0", self.fps)
+        _check(self.feat_bias > 0, "data", "feat_bias", "> 0", self.feat_bias)
         _check(self.max_clip_length > self.min_motion_length, "data", "max_clip_length",
                f"> min_motion_length={self.min_motion_length}", self.max_clip_length)
 
@@ -449,7 +452,8 @@ class Config:
 
 
 def load_config(name_or_path: str) -> Config:
-    """A config by preset name (`tiny`, `humanml3d`, `kit`) or by path to a `get_config()` file."""
+    """A config by preset name (`tiny`, `small`, `humanml3d`, `kit`) or by path to a
+    `get_config()` file."""
     import importlib
     import importlib.util
     from pathlib import Path
@@ -467,7 +471,7 @@ def load_config(name_or_path: str) -> Config:
         except ModuleNotFoundError:
             raise ValueError(
                 f"--config: unknown preset {name_or_path!r}; expected one of "
-                f"'tiny', 'humanml3d', 'kit' or a path to a .py file with get_config()"
+                f"'tiny', 'small', 'humanml3d', 'kit' or a path to a .py file with get_config()"
             ) from None
     if not hasattr(module, "get_config"):
         raise ValueError(f"--config: {name_or_path} defines no get_config()")

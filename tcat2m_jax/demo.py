@@ -5,18 +5,22 @@ holds it:
 
 1. `DIR/data/`     a synthetic HumanML3D-layout dataset (`data.synthetic`), generated on the spot;
 2. `DIR/run/`      the tiny config's tokenizer, masked transformer, residual transformer and
-                   length estimator, trained on it with the offline MiniLM text encoder;
+                   length estimator, trained `DEMO_STEPS` steps each (the tiny config's own 300
+                   stop far from convergence) with the offline MiniLM text encoder;
 3. `DIR/samples/`  motions generated for a few prompts: features and joints (.npy), a GIF
                    animation and a BVH file each, plus `index.json`;
 4. `DIR/run/evaluator/`  a text-motion evaluator trained on the same synthetic data
                    (`tcat2m train-evaluator`; kept, so a second demo reuses it), and with it
-                   the demo model's quality on the synthetic test split: R-precision and FID of
-                   the generated motions, of the ground truth, and of motions generated from
-                   shuffled prompts (`quality` in `DIR/demo_summary.json`, and on screen).
+                   the demo model's quality on the synthetic test split (`quality` in
+                   `DIR/demo_summary.json`, and on screen): R-precision of the generated
+                   motions against the ground truth's and against motions generated from
+                   shuffled prompts; FID against the tokenizer's reconstruction (the model's
+                   ceiling) and the noise floor (two halves of the ground truth); the gait and
+                   jump checks (`eval.gait`) of the generated walks, runs and jumps.
 
-The test split is small (2 clips per action at the default size): R-precision ranks among all
-its clips in one batch (fewer than the protocol's 32 candidates), so the numbers say how well
-the demo model follows its prompts on this data, not how it compares with published models.
+The test split has 3 clips per action at the default size (36 clips): R-precision ranks among
+32 candidates, as the protocol does, but the numbers say how well the demo model follows its
+prompts on this data, not how it compares with published models.
 """
 
 from __future__ import annotations
@@ -37,8 +41,29 @@ DEMO_PROMPTS = (
 )
 
 
-def run_demo(out_dir: str | Path, *, config: str | Config = "tiny", clips_per_category: int = 6,
-             seed: int = 0, prompts: tuple[str, ...] = DEMO_PROMPTS, steps: int | None = None,
+# The demo trains every stage this long (the tiny config's own 300 steps stop far from
+# convergence: docs/quality.md), its learning-rate milestones scaled with it.
+DEMO_STEPS = 3000
+DEMO_CLIPS_PER_CATEGORY = 30
+
+
+def with_steps(cfg: Config, steps: int) -> Config:
+    """`cfg` trained `steps` steps per stage (tokenizer and transformers), the warm-up and the
+    learning-rate milestones scaled in proportion (a milestone past the end would never act)."""
+    def scaled(section):
+        ratio = steps / section.num_steps
+        return {"num_steps": steps,
+                "warmup_steps": min(int(round(section.warmup_steps * ratio)), steps),
+                "lr_milestones": tuple(sorted({min(int(round(m * ratio)), steps)
+                                               for m in section.lr_milestones}))}
+
+    return cfg.replace(vq_train=scaled(cfg.vq_train),
+                       transformer_train=scaled(cfg.transformer_train))
+
+
+def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
+             clips_per_category: int = DEMO_CLIPS_PER_CATEGORY, seed: int = 0,
+             prompts: tuple[str, ...] = DEMO_PROMPTS, steps: int | None = DEMO_STEPS,
              log=print) -> dict[str, Any]:
     from tcat2m_jax.config import Config, load_config
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
@@ -50,7 +75,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny", clips_per_ca
     data_dir, run_dir, samples_dir = out / "data", out / "run", out / "samples"
     cfg = config if isinstance(config, Config) else load_config(config)
     if steps is not None:
-        cfg = cfg.replace(vq_train={"num_steps": steps}, transformer_train={"num_steps": steps})
+        cfg = with_steps(cfg, steps)
     timings: dict[str, float] = {}
     summary: dict[str, Any] = {"out": str(out), "config": cfg.name}
 
@@ -121,31 +146,38 @@ def demo_quality(cfg, data_dir: Path, run_dir: Path, pipe, *, seed: int = 0,
         "split": "test", "candidates": batch, "repeats": QUALITY_REPEATS,
         "evaluator": result["evaluator"],
         "generated": {k: gen[k] for k in ("top1", "top3", "fid", "matching_score")},
-        "ground_truth": {k: gt[k] for k in ("top1", "top3", "matching_score")},
-        "shuffled_prompts": {k: shuf[k] for k in ("top1", "top3", "fid")},
+        "ground_truth": {k: gt[k] for k in ("top1", "top3", "matching_score", "fid_halves")},
+        "shuffled_prompts": {k: shuf[k] for k in ("top1", "top3", "matching_score")},
         "reconstruction": result["reconstruction"], "temporal": result["temporal"],
+        "motion_checks": result.get("motion_checks"),
     }
-    ratio = gen["top3"]["mean"] / max(gt["top3"]["mean"], 1e-9)
-    quality["top3_vs_ground_truth"] = ratio
-    quality["fid_vs_shuffled"] = gen["fid"]["mean"] / max(shuf["fid"]["mean"], 1e-9)
+    quality["top3_vs_ground_truth"] = gen["top3"]["mean"] / max(gt["top3"]["mean"], 1e-9)
     for line in quality_lines(quality):
         log(line)
     return quality
 
 
 def quality_lines(q: dict[str, Any]) -> list[str]:
-    """The demo's quality summary, one line per comparison."""
+    """The demo's quality summary, one line per comparison. FID is set beside the
+    reconstruction's and the noise floor's, never beside shuffled prompts: FID compares two
+    unpaired sets, and rotating the captions of a batch leaves the set of prompts unchanged."""
+    from tcat2m_jax.eval.run_eval import motion_check_lines
+
     def pm(entry):
         return f"{entry['mean']:.3f} +- {entry['conf95']:.3f}"
 
     g, t, s = q["generated"], q["ground_truth"], q["shuffled_prompts"]
-    return [
+    lines = [
         f"[demo] quality on the synthetic test split (R-precision among {q['candidates']}, "
         f"{q['repeats']} repeats; evaluator {q['evaluator']['weights_sha256']}, self-trained, "
         "not comparable to published numbers):",
         f"[demo]   R-precision top-3: generated {pm(g['top3'])}, ground truth {pm(t['top3'])}, "
         f"shuffled prompts {pm(s['top3'])} (generated / ground truth = "
         f"{q['top3_vs_ground_truth']:.2f})",
-        f"[demo]   FID: generated {pm(g['fid'])}, shuffled prompts {pm(s['fid'])} "
-        f"(generated / shuffled = {q['fid_vs_shuffled']:.2f})",
+        f"[demo]   FID: generated {pm(g['fid'])}, tokenizer reconstruction "
+        f"{q['reconstruction']['fid']:.3f}, two halves of the ground truth "
+        f"{pm(t['fid_halves'])} (the noise floor)",
     ]
+    if q.get("motion_checks"):
+        lines += motion_check_lines(q["motion_checks"], prefix="[demo]   ")
+    return lines

@@ -84,6 +84,22 @@ class Clip:
         return int(self.motion.shape[0])
 
 
+def feature_bias_std(std: np.ndarray, feat_bias: float, *, joints_num: int) -> np.ndarray:
+    """The normalisation std with the root (dims 0:4: angular velocity, linear velocity x/z,
+    height) and the 4 foot contacts divided by `feat_bias`, so that in normalised space (and in
+    every loss taken there) they weigh `feat_bias` times more: MoMask's tokenizer recipe
+    (`feat_bias` 5, `data/t2m_dataset.py` of EricGuo5513/momask-codes, whose normalisation the
+    transformers reuse). Without it the reconstruction's root trajectory drifts: the walk
+    glides instead of travelling with its steps (docs/quality.md)."""
+    if feat_bias == 1.0:
+        return std
+    out = np.array(std, np.float32, copy=True)
+    out[:4] /= feat_bias
+    contacts = 4 + (joints_num - 1) * 9 + joints_num * 3  # root, ric, rot6d, local velocities
+    out[contacts:contacts + 4] /= feat_bias
+    return out
+
+
 def _load_stat(path: Path, feature_dim: int) -> np.ndarray:
     value = read_float_array(path, what="dataset normalisation file")
     if value.shape != (feature_dim,):
@@ -156,6 +172,7 @@ class MotionDataset:
         if np.any(std <= 0):
             raise ValueError(f"dataset normalisation file {data_dir / 'Std.npy'}: entries "
                              f"{np.flatnonzero(std <= 0)[:8].tolist()} are <= 0")
+        std = feature_bias_std(std, config.feat_bias, joints_num=config.joints_num)
         ids = _read_split(data_dir, split)
 
         if config.category_file is not None:

@@ -31,7 +31,10 @@ never comparable to published ones. Protocol sizes are checked against the split
 (`check_protocol`). Besides the protocol: `temporal` (Kendall's tau and, on synthetic data,
 the phase accuracy of the tokenizer's latents, `eval.temporal`) and, on request,
 `shuffled_prompts` (the generation metrics with each batch's captions rotated by one: what
-FID and R-precision look like when the text is ignored).
+R-precision and MM-Dist look like when the text is ignored; its FID differs from the
+generated one by sampling noise only, since the set of prompts is the same), the noise floor
+of FID (`ground_truth.fid_halves`) and the gait and jump checks (`motion_checks`,
+`eval.gait`).
 """
 
 from __future__ import annotations
@@ -50,6 +53,13 @@ from flax import nnx
 from tcat2m_jax.config import Config, EvalConfig
 from tcat2m_jax.data.word_vectors import WordVectorizer
 from tcat2m_jax.eval import metrics, protocol
+from tcat2m_jax.eval.gait import (
+    FEET,
+    GAIT_CATEGORIES,
+    JUMP_CATEGORIES,
+    MotionChecks,
+    category_references,
+)
 from tcat2m_jax.eval.physics import foot_skating_ratio
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.evaluator import T2MEvaluator
@@ -60,8 +70,10 @@ RawGenerateFn = Callable[[jax.Array, Mapping[str, Any]], tuple[Any, Any]]
 # Toe joints (physics.py): HumanML3D 10, 11; KIT-ML 20, 15.
 FOOT_JOINTS = {22: (10, 11), 21: (20, 15)}
 _STATS_NAMES = {"humanml3d": "eval_t2m", "kit": "eval_kit"}
+CHECKED_CATEGORIES = (*GAIT_CATEGORIES, *JUMP_CATEGORIES)
 _CAPTION_SEED_STREAM = 7  # fold-in of a repeat's key that picks its captions
 _ORDER_STREAM = 8  # fold-in of a repeat's key that shuffles the split
+_HALVES_STREAM = 9  # fold-in of a repeat's key that splits the ground truth in two halves
 NOT_COMPARABLE = ("numbers of a self-trained evaluator: comparable only to reports naming the "
                   "same evaluator (path and weights_sha256), never to published ones")
 
@@ -206,9 +218,11 @@ def _split_batches(dataset, word_vectorizer: WordVectorizer, mean, std, cfg: Eva
         raw = np.asarray(dataset.denormalize(batch["motion"]), np.float32)
         word_embs, pos, cap_lens = word_vectorizer.encode_batch(batch["tokens"],
                                                                 max_text_len=cfg.max_text_len)
+        names = dataset.category_map.names
         out.append({"word_embs": word_embs, "pos_onehot": pos, "cap_lens": cap_lens,
                     "motions": to_evaluator_space(raw, lengths, mean, std), "lengths": lengths,
-                    "caption": list(batch["caption"]), "raw": raw})
+                    "caption": list(batch["caption"]), "raw": raw,
+                    "category": [names[int(c)] for c in batch["category"]]})
     if not out:
         raise ValueError(f"split {dataset.split!r}: {len(dataset)} clips, fewer than one batch "
                          f"of eval.batch_size={cfg.batch_size}")
@@ -230,10 +244,12 @@ def _order(key: jax.Array, n: int) -> np.ndarray:
 
 
 def _evaluator_generator(generate_fn: RawGenerateFn, mean, std, skating: list, n_main: int, *,
-                         joints_num: int, foot_joints: tuple[int, ...]):
+                         joints_num: int, foot_joints: tuple[int, ...],
+                         checks: MotionChecks | None = None):
     """protocol.evaluate's generator: raw features -> evaluator space; the foot-skating ratios
-    of the first `n_main` calls go to `skating` (protocol.evaluate generates each batch once,
-    in order, before the MultiModality generations: those are the evaluated motions)."""
+    of the first `n_main` calls go to `skating` and their motions to `checks` (protocol.evaluate
+    generates each batch once, in order, before the MultiModality generations: those are the
+    evaluated motions)."""
     def generate(key, batch):
         feats, lengths = generate_fn(key, batch)
         feats = np.asarray(feats, np.float32)
@@ -241,15 +257,40 @@ def _evaluator_generator(generate_fn: RawGenerateFn, mean, std, skating: list, n
         if len(skating) < n_main:
             skating.append(np.asarray(_skating(jnp.asarray(feats), jnp.asarray(lengths),
                                                joints_num=joints_num, foot_joints=foot_joints)))
+            if checks is not None:
+                _check_motions(checks, feats, lengths, batch["category"], joints_num)
         return to_evaluator_space(feats, lengths, mean, std), lengths
 
     return generate
 
 
+def _check_motions(checks: MotionChecks, feats, lengths, categories, joints_num: int) -> None:
+    """Adds the gait / jump checks of raw features [B, T, F] (their valid frames)."""
+    wanted = [i for i, c in enumerate(categories) if c in CHECKED_CATEGORIES]
+    if not wanted:
+        return
+    joints = np.asarray(_joints(jnp.asarray(feats), joints_num=joints_num))   # [B, T, J, 3]
+    for i in wanted:
+        checks.add(categories[i], joints[i, :int(lengths[i])])
+
+
+def motion_check_references(dataset, *, joints_num: int) -> dict:
+    """`gait.category_references` of the clips of `dataset` (the train split: the bands the
+    checks hold generated and ground-truth motions to)."""
+    motions = []
+    for clip in dataset.clips:
+        if clip.category in CHECKED_CATEGORIES:
+            raw = np.asarray(dataset.denormalize(clip.motion[None]), np.float32)
+            joints = np.asarray(_joints(jnp.asarray(raw), joints_num=joints_num))[0]
+            motions.append((clip.category, joints))
+    return category_references(motions, fps=dataset.config.fps, feet=FEET[joints_num])
+
+
 def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvaluator, *,
                        word_vectorizer: WordVectorizer, mean, std, key: jax.Array,
                        eval_config: EvalConfig, joints_num: int, progress: bool = False,
-                       label: str = "repeats") -> dict[str, Any]:
+                       label: str = "repeats", check_references: dict | None = None
+                       ) -> dict[str, Any]:
     """The protocol for `generate_fn(key, batch) -> (raw features [B, T, F], lengths [B])`
     over `dataset` (a `MotionDataset`); batches carry `caption`, `lengths`, `raw` (ground
     truth features) besides the evaluator inputs.
@@ -258,13 +299,22 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
     "repeats": [per-repeat dicts]}; generation metrics: top1-3, matching_score, fid,
     diversity, multimodality (when eval_config.mm_num_texts > 0), foot_skating_ratio; ground
     truth: top1-3, matching_score, diversity, foot_skating_ratio. Each repeat shuffles the
-    split (`_order`); `progress` prints one line per repeat with an ETA."""
+    split (`_order`); `progress` prints one line per repeat with an ETA. Ground truth also
+    has `fid_halves`: FID between two random halves of the split's ground truth (n/2 clips
+    each), the noise floor of FID at this sample size. With `check_references`
+    (`motion_check_references`), "motion_checks" holds the gait and jump checks
+    (`eval.gait`) of the generated motions and of the ground truth, over all repeats."""
     from tcat2m_jax.io.progress import Progress
 
     cfg = eval_config
     check_protocol(len(dataset), cfg, dataset.split)
     foot_joints = FOOT_JOINTS[joints_num]
     per_repeat = []
+    checks = gt_checks = None
+    if check_references is not None:
+        fps, feet = dataset.config.fps, FEET[joints_num]
+        checks = MotionChecks(check_references, fps=fps, feet=feet)
+        gt_checks = MotionChecks(check_references, fps=fps, feet=feet)
     bar = Progress(cfg.repeats) if progress else None
     for r in range(cfg.repeats):
         rkey = jax.random.fold_in(key, r)
@@ -273,15 +323,20 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
         gt_skating = float(np.concatenate([np.asarray(_skating(
             jnp.asarray(b["raw"]), jnp.asarray(b["lengths"]), joints_num=joints_num,
             foot_joints=foot_joints)) for b in batches]).mean())
+        if gt_checks is not None and r == 0:  # the ground truth is the same every repeat
+            for b in batches:
+                _check_motions(gt_checks, b["raw"], b["lengths"], b["category"], joints_num)
         skating: list[np.ndarray] = []
         generate = _evaluator_generator(generate_fn, mean, std, skating, len(batches),
-                                        joints_num=joints_num, foot_joints=foot_joints)
+                                        joints_num=joints_num, foot_joints=foot_joints,
+                                        checks=checks)
         _, (result,) = protocol.evaluate(
             generate, batches, evaluator, key=rkey, repeats=1,
             diversity_times=cfg.diversity_times, mm_num_texts=cfg.mm_num_texts,
             mm_repeats=cfg.mm_repeats, mm_times=cfg.mm_times)
         result["foot_skating_ratio"] = float(np.concatenate(skating).mean())
         result["gt_foot_skating_ratio"] = gt_skating
+        result["gt_fid_halves"] = _fid_halves(evaluator, batches, rkey)
         per_repeat.append(result)
         if bar is not None:
             bar.update(r + 1, f"{label}: FID {result['fid']:.3f} top3 {result['top3']:.3f}",
@@ -296,7 +351,21 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
             ground_truth[name[3:]] = entry
         else:
             generation[name] = entry
-    return {"generation": generation, "ground_truth": ground_truth, "repeats": per_repeat}
+    out = {"generation": generation, "ground_truth": ground_truth, "repeats": per_repeat}
+    if checks is not None:
+        out["motion_checks"] = {"generated": checks.summary(), "ground_truth": gt_checks.summary()}
+    return out
+
+
+def _fid_halves(evaluator, batches: list[dict], key: jax.Array) -> float:
+    """FID between two random halves of the ground-truth embeddings of `batches`."""
+    emb = np.concatenate([np.asarray(protocol.motion_embeddings_jit(
+        evaluator, b["motions"], b["lengths"])) for b in batches])
+    perm = np.asarray(jax.random.permutation(jax.random.fold_in(key, _HALVES_STREAM), len(emb)))
+    half = len(emb) // 2
+    a, b = emb[perm[:half]], emb[perm[half:2 * half]]
+    return float(metrics.frechet_distance(*metrics.activation_statistics(a),
+                                          *metrics.activation_statistics(b)))
 
 
 def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray], np.ndarray], dataset,
@@ -368,7 +437,8 @@ def evaluate_run(pipe, data_dir: str | Path, *,
                  evaluator: T2MEvaluator | str | Path | None = None,
                  word_vectorizer: WordVectorizer | None = None, eval_config: EvalConfig,
                  split: str = "test", seed: int = 0, evaluator_run=None,
-                 shuffled_baseline: bool = False, progress: bool = False) -> dict[str, Any]:
+                 shuffled_baseline: bool = False, progress: bool = False,
+                 motion_checks: bool = True) -> dict[str, Any]:
     """Evaluate the trained run `pipe` (a `Pipeline`, `tcat2m_jax.load(run_dir)`) on `split`
     of the dataset in `data_dir`: its generator, and its tokenizer's reconstruction.
 
@@ -380,7 +450,9 @@ def evaluate_run(pipe, data_dir: str | Path, *,
       mean/std and word vectors.
     Returns {"generation", "ground_truth", "reconstruction", "temporal", "repeats", "split",
     "num_samples", "seed", "eval_config", "evaluator"} (+ "shuffled_prompts" on request; see
-    `evaluate_generator`)."""
+    `evaluate_generator`), and "motion_checks" (gait of walks and runs, apex of jumps, against
+    the bands of the train split's ground truth) when `motion_checks` and the dataset has a
+    train split."""
     from tcat2m_jax.data.dataset import MotionDataset
 
     data_dir = Path(data_dir)
@@ -404,8 +476,13 @@ def evaluate_run(pipe, data_dir: str | Path, *,
     key = jax.random.key(seed)
     common = dict(word_vectorizer=word_vectorizer, mean=mean, std=std, eval_config=eval_config,
                   joints_num=joints_num)
+    references = None
+    if motion_checks and (data_dir / "train.txt").is_file():
+        references = motion_check_references(MotionDataset.load(data_dir, config.data, "train"),
+                                             joints_num=joints_num)
     out = evaluate_generator(_pipeline_generator(pipe), dataset, evaluator,
-                             key=jax.random.fold_in(key, 0), progress=progress, **common)
+                             key=jax.random.fold_in(key, 0), progress=progress,
+                             check_references=references, **common)
     if shuffled_baseline:
         out["shuffled_prompts"] = evaluate_generator(
             _pipeline_generator(pipe, shuffle=True), dataset, evaluator,
@@ -493,6 +570,9 @@ def format_report(result: Mapping[str, Any]) -> str:
     if "reconstruction" in result:
         lines.append("reconstruction:")
         lines += [f"  {k}: {v:.4f}" for k, v in result["reconstruction"].items()]
+    if result.get("motion_checks"):
+        lines.append("motion checks (eval.gait; bands of the train split's ground truth):")
+        lines += motion_check_lines(result["motion_checks"], prefix="  ")
     temporal = result.get("temporal")
     if temporal:
         lines.append("temporal (tokenizer latents, same-action pairs):")
@@ -504,6 +584,21 @@ def format_report(result: Mapping[str, Any]) -> str:
                 lines.append(f"  phase_accuracy: {temporal['phase_accuracy']:.4f} (within "
                              f"{temporal['phase_tolerance']} of the true phase)")
     return "\n".join(lines)
+
+
+def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[str]:
+    """One line per checked category: the pass rates of the generated motions and of the
+    ground truth (`evaluate_generator`'s "motion_checks")."""
+    gen, gt = checks["generated"], checks["ground_truth"]
+    lines = []
+    for category in sorted(set(gen) | set(gt)):
+        g, t = gen.get(category), gt.get(category)
+        what = ("root apex >= 0.8 x the ground truth's mean apex" if category == "jump" else
+                "feet alternate, lift, stride frequency and length in the ground truth's band")
+        def rate(entry):
+            return "n/a" if entry is None else f"{entry['pass_rate']:.3f} of {entry['samples']}"
+        lines.append(f"{prefix}{category}: generated {rate(g)}, ground truth {rate(t)} ({what})")
+    return lines
 
 
 def write_json(result: Mapping[str, Any], path: str | Path) -> Path:

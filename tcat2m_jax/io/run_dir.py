@@ -18,7 +18,16 @@ run is the one its config names (`text_encoder_for`).
 
     load_run(W) -> Run             config, tokenizer (+ codebooks), transformers, length estimator
     export_vq / load_vq, export_stage / load_stage, export_evaluator / load_evaluator_run
-    check_or_write_config, read_run_config, check_stage_configs, run_config_dict
+    check_or_write_config, check_stage_config, read_run_config, check_stage_configs,
+    run_config_dict
+
+Each stage depends on some sections of the config only (`STAGE_SECTIONS`): the tokenizer on
+data, tcc, vq, vq_train; the transformer stages on data, vq, transformer, transformer_train,
+text. `check_stage_config` (before a stage trains) checks just those: against the stage's own
+record `W/<stage>/config.json` when it was started (a resumed stage keeps its settings), and the
+sections two stages share and that shape the models (`MODEL_SECTIONS`) against the other stages
+already trained. So a stage not trained yet may take its own training settings (three masked
+transformer recipes on one tokenizer), and each stage records what it used.
 """
 
 from __future__ import annotations
@@ -41,6 +50,14 @@ from tcat2m_jax.nn.models import STAGES, build_stage_model, build_tokenizer
 
 # Fields a resumed run may change (training longer is still exact: schedules use milestones).
 RESUMABLE_FIELDS = ("vq_train.num_steps", "transformer_train.num_steps")
+# The config sections a stage's training reads.
+_TRANSFORMER_SECTIONS = ("data", "vq", "transformer", "transformer_train", "text")
+STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
+    "vq": ("data", "tcc", "vq", "vq_train"),
+    **{stage: _TRANSFORMER_SECTIONS for stage in STAGES},
+}
+# The sections that shape the modules and the data: every stage of a run agrees on those it uses.
+MODEL_SECTIONS = ("data", "vq", "transformer", "text")
 EVALUATOR_FORMAT = "tcat2m-evaluator/1"
 
 
@@ -86,6 +103,90 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
             return
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(new, indent=2, sort_keys=True) + "\n")
+    tmp.replace(path)
+
+
+def _sections(d: dict[str, Any], sections: Iterable[str]) -> dict[str, Any]:
+    return {k: d[k] for k in sections if k in d}
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e}); {what}") from None
+
+
+def stage_record(workdir: str | Path, stage: str) -> Path:
+    """`W/<stage>/config.json`: the config the stage was started with."""
+    return Path(workdir) / stage / "config.json"
+
+
+def _stage_config_dict(workdir: Path, stage: str) -> tuple[dict[str, Any], Path] | None:
+    """What `stage` was trained (or started) with: its record, else its `final/config.json`
+    (a run written before the records, or an import), else None."""
+    for path in (stage_record(workdir, stage), workdir / stage / "final" / "config.json"):
+        if path.is_file():
+            return _read_json(path, f"the {stage} stage's config is damaged: train the stage "
+                                    "again in a new --workdir"), path
+    return None
+
+
+def check_stage_config(workdir: str | Path, stage: str, config: Config) -> None:
+    """Before training `stage` ("vq", "mask", "res", "length") in `workdir`: `ValueError`
+    naming the fields when the sections the stage depends on differ from those it was started
+    with (but the steps, `RESUMABLE_FIELDS`), or when a section that shapes the models differs
+    from another trained stage's. Then records the config in `W/<stage>/config.json` and
+    `W/config.json` (the run's config: the given one, with the tokenizer's own sections)."""
+    workdir = Path(workdir)
+    if stage not in STAGE_SECTIONS:
+        raise ValueError(f"stage: expected one of {sorted(STAGE_SECTIONS)}, got {stage!r}")
+    given = json.loads(json.dumps(run_config_dict(config)))
+    defaults = config_defaults()
+    own = STAGE_SECTIONS[stage]
+    record = stage_record(workdir, stage)
+    started = None
+    if record.is_file():
+        started = (_read_json(record, "remove it to start the stage afresh"), record)
+    elif (workdir / stage / "checkpoints").is_dir() and (workdir / "config.json").is_file():
+        started = (_read_json(workdir / "config.json", "restore it or use another --workdir"),
+                   workdir / "config.json")  # a run started before the stage records
+    if started is not None:
+        diffs = config_differences(_sections(started[0], own), _sections(given, own),
+                                   ignore=RESUMABLE_FIELDS, defaults=defaults)
+        if diffs:
+            raise ValueError(
+                f"{started[1]}: the {stage} stage in {workdir} was started with a different "
+                f"config ({describe_differences(diffs, 'saved', 'given', limit=8)}); resume "
+                "with the same config or choose a new --workdir")
+    for other in STAGE_SECTIONS:
+        found = None if other == stage else _stage_config_dict(workdir, other)
+        if found is None:
+            continue
+        shared = [k for k in MODEL_SECTIONS if k in own and k in STAGE_SECTIONS[other]]
+        diffs = config_differences(_sections(found[0], shared), _sections(given, shared),
+                                   defaults=defaults)
+        if diffs:
+            raise ValueError(
+                f"{found[1]}: the {other} stage of {workdir} was trained with other "
+                f"{'/'.join(sorted({d[0].split('.')[0] for d in diffs}))} settings than the "
+                f"{stage} stage is given ({describe_differences(diffs, other, 'given', limit=8)})"
+                f"; give the {stage} stage the same, or train it in a new --workdir")
+    _write_json(record, given)
+    run = dict(given)
+    vq = _stage_config_dict(workdir, "vq") if stage != "vq" else None
+    if vq is not None:  # the tokenizer's own sections stay the tokenizer's
+        run.update(_sections(vq[0], ("tcc", "vq_train")))
+    _write_json(workdir / "config.json", run)
+
+
+def _write_json(path: Path, value: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(value, indent=2, sort_keys=True) + "\n"
+    if path.is_file() and path.read_text() == text:
+        return
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(text)
     tmp.replace(path)
 
 
@@ -139,9 +240,10 @@ def read_final_config(final: Path, stage: str) -> Config:
 
 
 def check_stage_configs(run_dir: str | Path, config: Config) -> None:
-    """ValueError when a trained stage's `final/config.json` differs from the run's config
-    (but in the steps a resumed run may change): the stage was trained for other sizes or
-    limits than the run's config promises (e.g. `data.max_motion_length`)."""
+    """ValueError when a trained stage's `final/config.json` differs from the run's config in
+    a section that shapes its module (`MODEL_SECTIONS` it uses): the stage was trained for other
+    sizes or limits than the run's config promises (e.g. `data.max_motion_length`). Training
+    settings may differ between stages (`check_stage_config`)."""
     run_dir = Path(run_dir)
     # The evaluator's section is the evaluator stage's own (`W/evaluator/config.json`).
     expected = json.loads(json.dumps(run_config_dict(config)))
@@ -154,9 +256,10 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
         except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"{stage} stage: {path} is not valid JSON ({e}); the stage is "
                              "damaged: train it again") from None
-        saved = {k: v for k, v in saved.items() if k != "evaluator"}
-        diffs = config_differences(expected, saved, ignore=RESUMABLE_FIELDS,
-                                   defaults=config_defaults())
+        # The sections that shape the stage's module (its training settings are its own).
+        shared = [k for k in MODEL_SECTIONS if k in STAGE_SECTIONS[stage]]
+        diffs = config_differences(_sections(expected, shared), _sections(saved, shared),
+                                   ignore=RESUMABLE_FIELDS, defaults=config_defaults())
         if diffs:
             raise ValueError(
                 f"{run_dir / 'config.json'} and {path} (the config the {stage} stage was trained "

@@ -31,14 +31,11 @@ import jax
 from tcat2m_jax.config import Config
 from tcat2m_jax.io.final_dir import starts_from_final
 from tcat2m_jax.io.run_dir import (
-    RESUMABLE_FIELDS,
-    check_or_write_config,
-    config_defaults,
+    check_stage_config,
     export_stage,
     load_evaluator_run,
     load_stage,
     load_vq,
-    run_config_dict,
     text_encoder_for,
     vq_export_step,
 )
@@ -101,8 +98,7 @@ def _train_stage(stage: str, config: Config, *, data_dir, workdir, progress: boo
 
 def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, progress: bool,
                   devices, evaluator_run) -> dict[str, Any]:
-    check_or_write_config(workdir, run_config_dict(config), may_differ=RESUMABLE_FIELDS,
-                          defaults=config_defaults())
+    check_stage_config(workdir, stage, config)
     tr = config.transformer_train
     mesh = data_mesh(devices)
     check_batch_divisible(tr.batch_size, mesh)

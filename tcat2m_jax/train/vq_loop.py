@@ -32,12 +32,9 @@ import jax
 from tcat2m_jax.config import Config
 from tcat2m_jax.io.final_dir import starts_from_final
 from tcat2m_jax.io.run_dir import (
-    RESUMABLE_FIELDS,
-    check_or_write_config,
-    config_defaults,
+    check_stage_config,
     export_vq,
     load_vq,
-    run_config_dict,
 )
 from tcat2m_jax.nn.model_state import ModelDef, count_params, split_model
 from tcat2m_jax.nn.models import build_tokenizer
@@ -99,8 +96,7 @@ def train_vq(config: Config, *, data_dir: str | Path, workdir: str | Path,
 
 def _train_vq(config: Config, data_dir: Path, workdir: Path, progress: bool, devices):
     train_ds, val_ds = _load_datasets(config, data_dir)
-    check_or_write_config(workdir, run_config_dict(config), may_differ=RESUMABLE_FIELDS,
-                          defaults=config_defaults())
+    check_stage_config(workdir, "vq", config)
     mesh = data_mesh(devices)
     tr, tcc = config.vq_train, config.tcc
     check_batch_divisible(tr.batch_size, mesh)

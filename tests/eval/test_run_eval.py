@@ -150,7 +150,15 @@ def test_exported_evaluator_imports_back_exactly(setup):
 def test_structure_and_finite(result):
     assert set(result["generation"]) == GEN_METRICS
     assert set(result["ground_truth"]) == {"top1", "top2", "top3", "matching_score",
-                                           "diversity", "foot_skating_ratio"}
+                                           "diversity", "foot_skating_ratio", "fid_halves"}
+    assert result["ground_truth"]["fid_halves"]["mean"] > 0  # the noise floor of FID
+    # The gait / jump checks of the generated motions and of the ground truth, by category.
+    checks = result["motion_checks"]
+    assert set(checks) == {"generated", "ground_truth"}
+    for side in checks.values():
+        for category, entry in side.items():
+            assert category in ("walk", "run", "jump")
+            assert entry["samples"] >= 1 and 0 <= entry["pass_rate"] <= 1
     for section in ("generation", "ground_truth"):
         for name, v in result[section].items():
             assert set(v) == {"mean", "conf95"}, name

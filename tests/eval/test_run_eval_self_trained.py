@@ -21,7 +21,8 @@ from tests.train.test_evaluator_loop import SMALL
 
 GEN = {"top1", "top2", "top3", "matching_score", "fid", "diversity", "multimodality",
        "foot_skating_ratio"}
-GT = {"top1", "top2", "top3", "matching_score", "diversity", "foot_skating_ratio"}
+GT = {"top1", "top2", "top3", "matching_score", "diversity", "foot_skating_ratio",
+      "fid_halves"}
 
 
 @pytest.fixture(scope="module")

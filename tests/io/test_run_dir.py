@@ -75,3 +75,36 @@ def test_a_stage_round_trips_and_a_missing_one_is_named(tmp_path):
         run_dir.load_vq(tmp_path)
     with pytest.raises(FileNotFoundError, match="not a tcat2m run directory"):
         run_dir.load_run(tmp_path)
+
+
+def test_each_stage_checks_only_the_sections_it_depends_on(tmp_path):
+    config = Config()
+    run_dir.check_stage_config(tmp_path, "vq", config)
+    assert (tmp_path / "vq" / "config.json").is_file() and (tmp_path / "config.json").is_file()
+    # A transformer stage not trained yet takes its own training settings; the tokenizer's
+    # training section is not its concern.
+    mask_cfg = config.replace(transformer_train={"lr_milestones": (123,)},
+                              vq_train={"learning_rate": 5e-3})
+    run_dir.check_stage_config(tmp_path, "mask", mask_cfg)
+    saved_run = json.loads((tmp_path / "config.json").read_text())
+    assert saved_run["vq_train"]["learning_rate"] == config.vq_train.learning_rate  # the vq's own
+    assert saved_run["transformer_train"]["lr_milestones"] == [123]
+    res_cfg = config.replace(transformer_train={"lr_milestones": (77,)})
+    run_dir.check_stage_config(tmp_path, "res", res_cfg)
+    assert json.loads((tmp_path / "res" / "config.json").read_text())[
+        "transformer_train"]["lr_milestones"] == [77]
+    # A started stage resumes with its own settings only (more steps allowed).
+    run_dir.check_stage_config(tmp_path, "mask", mask_cfg.replace(
+        transformer_train={"num_steps": 10}))
+    with pytest.raises(ValueError, match=r"mask stage .* started with a different config "
+                                         r"\(transformer_train.lr_milestones: saved \[123\], "
+                                         r"given \[77\]\)"):
+        run_dir.check_stage_config(tmp_path, "mask", res_cfg)
+    # The sections that shape the models must agree with the other stages.
+    with pytest.raises(ValueError, match=r"the vq stage .* other vq settings .*vq.num_codes: "
+                                         r"vq 512, given 64"):
+        run_dir.check_stage_config(tmp_path, "length", config.replace(vq={"num_codes": 64}))
+    with pytest.raises(ValueError, match=r"transformer.latent_dim: (mask|res) 384, given 192"):
+        run_dir.check_stage_config(tmp_path, "length",
+                                   config.replace(transformer={"latent_dim": 192}))
+    assert not (tmp_path / "length").exists()  # refused before anything was written
