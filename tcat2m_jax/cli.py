@@ -114,9 +114,8 @@ def _load_config(args: argparse.Namespace):
     _init_distributed(args)
 
     config = load_config(args.config)
-    if getattr(args, "steps", None) is not None:
-        config = config.replace(vq_train={"num_steps": args.steps},
-                                transformer_train={"num_steps": args.steps})
+    if getattr(args, "steps", None) is not None:  # warm-up and milestones scale with it
+        config = config.with_steps(args.steps)
     return _apply_sets(args, config)
 
 

@@ -211,6 +211,9 @@ class TransformerConfig:
     ff_dim: int = 1024
     dropout: float = 0.2
     cond_drop_prob: float = 0.1
+    # The residual transformer's own (official residual recipe: cdp 0.2, MoMask README and the
+    # release's `tres_..._cdp0.2_sw` name; the masked transformer's is 0.1).
+    res_cond_drop_prob: float = 0.2
     text_condition: Literal["pooled", "sequence"] = "pooled"
     share_weight: bool = True  # residual transformer, as in the official recipe
     activation: Literal["gelu", "relu"] = "gelu"  # exact-erf GELU, as the official layers
@@ -225,6 +228,8 @@ class TransformerConfig:
         _check(0.0 <= self.dropout < 1.0, "transformer", "dropout", "in [0, 1)", self.dropout)
         _check(0.0 <= self.cond_drop_prob < 1.0, "transformer", "cond_drop_prob", "in [0, 1)",
                self.cond_drop_prob)
+        _check(0.0 <= self.res_cond_drop_prob < 1.0, "transformer", "res_cond_drop_prob",
+               "in [0, 1)", self.res_cond_drop_prob)
         _check(self.text_condition in ("pooled", "sequence"), "transformer", "text_condition",
                "'pooled' or 'sequence'", self.text_condition)
         _check(self.activation in ("gelu", "relu"), "transformer", "activation",
@@ -417,6 +422,23 @@ class Config:
     text: TextConfig = field(default_factory=TextConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
     evaluator: EvaluatorConfig = field(default_factory=EvaluatorConfig)
+
+    def with_steps(self, steps: int) -> Config:
+        """This config trained `steps` steps per stage (tokenizer and transformers), the
+        warm-up and the learning-rate milestones scaled in proportion, so that a milestone never
+        lands past the end (where it would never act) or the warm-up outlast the run."""
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+
+        def scaled(section):
+            ratio = steps / section.num_steps
+            return {"num_steps": steps,
+                    "warmup_steps": min(int(round(section.warmup_steps * ratio)), steps),
+                    "lr_milestones": tuple(sorted({min(int(round(m * ratio)), steps)
+                                                   for m in section.lr_milestones}))}
+
+        return self.replace(vq_train=scaled(self.vq_train),
+                            transformer_train=scaled(self.transformer_train))
 
     def replace(self, **sections: Any) -> Config:
         """`cfg.replace(vq_train={"num_steps": 10})`: update fields of sections by dict."""

@@ -47,20 +47,6 @@ DEMO_STEPS = 3000
 DEMO_CLIPS_PER_CATEGORY = 30
 
 
-def with_steps(cfg: Config, steps: int) -> Config:
-    """`cfg` trained `steps` steps per stage (tokenizer and transformers), the warm-up and the
-    learning-rate milestones scaled in proportion (a milestone past the end would never act)."""
-    def scaled(section):
-        ratio = steps / section.num_steps
-        return {"num_steps": steps,
-                "warmup_steps": min(int(round(section.warmup_steps * ratio)), steps),
-                "lr_milestones": tuple(sorted({min(int(round(m * ratio)), steps)
-                                               for m in section.lr_milestones}))}
-
-    return cfg.replace(vq_train=scaled(cfg.vq_train),
-                       transformer_train=scaled(cfg.transformer_train))
-
-
 def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
              clips_per_category: int = DEMO_CLIPS_PER_CATEGORY, seed: int = 0,
              prompts: tuple[str, ...] = DEMO_PROMPTS, steps: int | None = DEMO_STEPS,
@@ -75,7 +61,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
     data_dir, run_dir, samples_dir = out / "data", out / "run", out / "samples"
     cfg = config if isinstance(config, Config) else load_config(config)
     if steps is not None:
-        cfg = with_steps(cfg, steps)
+        cfg = cfg.with_steps(steps)
     timings: dict[str, float] = {}
     summary: dict[str, Any] = {"out": str(out), "config": cfg.name}
 

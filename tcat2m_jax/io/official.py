@@ -303,9 +303,13 @@ def _one_transformer(mask_tc, res_tc, res_source: str):
     residual one only). Their architectures must agree; training-only fields (dropout, condition
     dropout) that differ are taken from the masked transformer's and reported, since they do not
     change inference. Returns (mask section, res section, notes)."""
-    mask_tc = dataclasses.replace(mask_tc, share_weight=res_tc.share_weight)
+    # The residual transformer's condition dropout is a field of its own (`res_cond_drop_prob`).
+    mask_tc = dataclasses.replace(mask_tc, share_weight=res_tc.share_weight,
+                                  res_cond_drop_prob=res_tc.cond_drop_prob)
+    res_tc = dataclasses.replace(res_tc, res_cond_drop_prob=res_tc.cond_drop_prob,
+                                 cond_drop_prob=mask_tc.cond_drop_prob)
     notes = []
-    for name in ("dropout", "cond_drop_prob"):
+    for name in ("dropout",):
         if getattr(res_tc, name) != getattr(mask_tc, name):
             notes.append(f"res_transformer opt.txt {name}={getattr(res_tc, name)} (training only; "
                          f"the run keeps the masked transformer's {getattr(mask_tc, name)})")

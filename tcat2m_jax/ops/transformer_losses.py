@@ -55,7 +55,10 @@ def condition_drop(key: jax.Array, batch: int, prob: float) -> Bool[Array, " B"]
 
 
 def residual_layer(key: jax.Array, batch: int, num_quantizers: int) -> Int[Array, " B"]:
-    """The residual layer trained per sample, uniform in 1..Q-1 (MoMask's `q_schedule`)."""
+    """The residual layer trained per sample, uniform in 1..Q-1. (MoMask's `q_schedule` is
+    skewed to the low layers instead: q = round((1 - cos(pi u / 2)) (Q - 2)) + 1, u ~ U(0, 1),
+    about .32 / .25 / .19 / .17 / .08 for Q = 6; `models/mask_transformer/tools.py` of
+    EricGuo5513/momask-codes.)"""
     if num_quantizers < 2:
         raise ValueError(f"num_quantizers: expected >= 2, got {num_quantizers}")
     return jax.random.randint(key, (batch,), 1, num_quantizers)

@@ -94,7 +94,9 @@ def transformer_static(stage: Stage, config: Config) -> dict[str, Any]:
     """What the objective reads: the stage and its loss settings."""
     if stage not in LOSSES:
         raise ValueError(f"stage: expected one of {STAGES}, got {stage!r}")
-    return {"stage": stage, "cond_drop_prob": config.transformer.cond_drop_prob,
+    tc = config.transformer
+    return {"stage": stage,
+            "cond_drop_prob": tc.res_cond_drop_prob if stage == "res" else tc.cond_drop_prob,
             "unit_length": config.data.unit_length}
 
 

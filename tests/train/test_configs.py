@@ -9,7 +9,7 @@ import pytest
 from tcat2m_jax.config import Config, load_config
 
 
-@pytest.mark.parametrize("name", ["tiny", "humanml3d", "kit"])
+@pytest.mark.parametrize("name", ["tiny", "small", "humanml3d", "kit"])
 def test_preset_loads_and_round_trips(name):
     config = load_config(name)
     assert config.name == name
@@ -35,3 +35,33 @@ def test_paper_settings():
 def test_unknown_preset_message():
     with pytest.raises(ValueError, match="unknown preset 'nope'"):
         load_config("nope")
+
+
+def test_every_schedule_of_a_preset_acts_within_its_steps():
+    for name in ("tiny", "small", "humanml3d", "kit"):
+        c = load_config(name)
+        for section in (c.vq_train, c.transformer_train):
+            assert all(m < section.num_steps for m in section.lr_milestones), name
+            assert section.warmup_steps < section.num_steps, name
+
+
+def test_with_steps_scales_warmup_and_milestones():
+    c = load_config("small").with_steps(800)
+    assert (c.vq_train.num_steps, c.vq_train.warmup_steps, c.vq_train.lr_milestones) == \
+        (800, 20, (400,))
+    assert (c.transformer_train.num_steps, c.transformer_train.lr_milestones) == (800, (640,))
+    assert load_config("tiny").with_steps(2).vq_train.lr_milestones == (2,)  # never past the end
+    with pytest.raises(ValueError, match="steps: expected an integer >= 1"):
+        c.with_steps(0)
+
+
+def test_the_residual_stage_drops_its_condition_at_its_own_rate():
+    """The official residual recipe trains with condition dropout 0.2, the masked one 0.1
+    (MoMask README; the release's `tres_..._cdp0.2_sw`): each stage's loss gets its own."""
+    from tcat2m_jax.train.transformer_step import transformer_static
+
+    c = load_config("humanml3d")
+    assert transformer_static("mask", c)["cond_drop_prob"] == 0.1
+    assert transformer_static("res", c)["cond_drop_prob"] == 0.2
+    c = c.replace(transformer={"res_cond_drop_prob": 0.3})
+    assert transformer_static("res", c)["cond_drop_prob"] == 0.3
