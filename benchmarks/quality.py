@@ -1,7 +1,18 @@
-"""Generation quality with a self-trained evaluator, and the paper's TCC claim tested.
+"""Generation quality with a self-trained evaluator: a config's quality, and the TCC claim tested.
 
-Run: `python benchmarks/quality.py [--smoke] [--seeds 3] [--workdir DIR] [--out FILE]
-[--markdown FILE]`. Prints one JSON document; `--markdown` also writes the table.
+Run: `python benchmarks/quality.py [--smoke] [--config small] [--seeds 3] [--workdir DIR]
+[--out FILE] [--markdown FILE]`. Prints one JSON document; `--markdown` also writes the table.
+
+`--config NAME` (e.g. `small`, the CPU quality config): the benchmark-scale synthetic split
+(`--clips-per-category 300`, data seed `--data-seed`: 3600 clips, 360 test), the config's own
+evaluator, every stage of the config trained (each resumes from the work directory; the wall
+time of each stage is recorded, 0 when it was already trained), then the test split evaluated
+with `--repeats` repeats of 32 (R-precision, FID with its noise floor and the reconstruction's,
+MPJPE root-aligned and global, foot skating, the gait and jump checks) and, with
+`--sweep-sampling`, a grid of sampling settings evaluated on the *validation* split (never the
+test split) to choose the config's generation defaults.
+
+Without `--config`, the TCC experiment:
 
 One command, on the synthetic data (`tcat2m data synth`, 12 actions, ground-truth phases):
 1. trains one text-motion evaluator (`train.evaluator_loop`, MiniLM input embeddings as word
@@ -57,7 +68,7 @@ def sizes(smoke: bool, args: argparse.Namespace) -> dict[str, Any]:
     if smoke:
         return dict(clips=6, vq_steps=2, stage_steps=2, movement_steps=2, evaluator_steps=2,
                     repeats=1, batch=8, diversity=5, seeds=[0], kcb=False)
-    return dict(kcb=True, clips=args.clips_per_category, vq_steps=args.vq_steps,
+    return dict(kcb=True, clips=args.clips_per_category or 30, vq_steps=args.vq_steps,
                 stage_steps=args.stage_steps, movement_steps=args.movement_steps,
                 evaluator_steps=args.evaluator_steps, repeats=args.repeats, batch=32,
                 diversity=args.diversity_times, seeds=list(range(args.seeds)))
@@ -155,21 +166,136 @@ def markdown(rows: list[dict[str, Any]], evaluator: dict[str, Any], s: dict[str,
     return "\n".join(lines) + "\n"
 
 
+# The sampling grid of --sweep-sampling, each entry generation settings changed from the config's.
+SAMPLING_GRID = (
+    {},
+    {"cond_scale": 2.0}, {"cond_scale": 6.0},
+    {"res_cond_scale": 2.0},
+    {"temperature": 0.5},
+    {"steps": 18},
+    {"topk_ratio": 0.5},
+    {"gumbel_sample": False},
+)
+
+
+def _timed_stage(fn, *args, **kwargs) -> float:
+    t0 = time.perf_counter()
+    fn(*args, **kwargs)
+    return time.perf_counter() - t0
+
+
+def _summary_row(result: dict) -> dict:
+    """The numbers of one evaluation that the config report tabulates."""
+    gen, gt, rec = result["generation"], result["ground_truth"], result["reconstruction"]
+    return {"generation": {k: gen[k] for k in ("top1", "top3", "fid", "matching_score",
+                                               "diversity", "foot_skating_ratio") if k in gen},
+            "ground_truth": {k: gt[k] for k in ("top1", "top3", "matching_score",
+                                                "foot_skating_ratio", "fid_halves") if k in gt},
+            "reconstruction": rec, "motion_checks": result.get("motion_checks")}
+
+
+def config_quality(args: argparse.Namespace) -> None:
+    """`--config NAME`: train every stage of the config on the benchmark split, evaluate it."""
+    import dataclasses
+    import json
+
+    import jax
+
+    from tcat2m_jax.compile_cache import enable_compilation_cache
+    from tcat2m_jax.data.synthetic import write_synthetic_dataset
+    from tcat2m_jax.eval.run_eval import evaluate_run, format_report
+    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.pipeline import load
+    from tcat2m_jax.train.evaluator_loop import train_evaluator
+    from tcat2m_jax.train.transformer_loop import train_length, train_mask, train_res
+    from tcat2m_jax.train.vq_loop import train_vq
+
+    smoke = args.smoke
+    cfg = load_config(args.config)
+    clips, repeats, batch = args.clips_per_category or 300, args.repeats, 32
+    if smoke:  # the pipeline end to end in seconds of training
+        cfg = base_config(sizes(True, args)).replace(name=cfg.name)
+        clips, repeats, batch = 6, 1, 8
+    root = Path(args.workdir or f"/tmp/tcat2m_quality_{cfg.name}")
+    if not jax.config.jax_compilation_cache_dir:
+        enable_compilation_cache(root / "xla")
+    data, ev_dir, run = root / "data", root / "evaluator_run", root / "run"
+    timings: dict[str, float] = {}
+    if not (data / "all.txt").is_file():
+        timings["data_s"] = _timed_stage(write_synthetic_dataset, data,
+                                         clips_per_category=clips, seed=args.data_seed)
+    timings["evaluator_s"] = _timed_stage(train_evaluator, cfg, data_dir=data, workdir=ev_dir,
+                                          progress=not smoke)
+    evaluator = load_evaluator_run(ev_dir)
+    for name, fn in (("vq", train_vq), ("mask", train_mask), ("res", train_res),
+                     ("length", train_length)):
+        kwargs = {"evaluator_run": evaluator} if name in ("mask", "res") else {}
+        timings[f"{name}_s"] = _timed_stage(fn, cfg, data_dir=data, workdir=run,
+                                            progress=not smoke, **kwargs)
+    pipe = load(run)
+    eval_config = dataclasses.replace(cfg.eval, repeats=repeats, batch_size=batch,
+                                      diversity_times=min(cfg.eval.diversity_times, batch * 3),
+                                      mm_num_texts=0)
+    t0 = time.perf_counter()
+    test = evaluate_run(pipe, data, evaluator_run=evaluator, eval_config=eval_config,
+                        seed=args.eval_seed, shuffled_baseline=True, progress=not smoke)
+    timings["eval_s"] = time.perf_counter() - t0
+    print(format_report(test), file=sys.stderr)
+    sweep = []
+    if args.sweep_sampling:
+        val_config = dataclasses.replace(eval_config, repeats=max(1, repeats // 2))
+        base = pipe.config
+        for changes in (SAMPLING_GRID[:2] if smoke else SAMPLING_GRID):
+            pipe.config = base.replace(generation=changes) if changes else base
+            r = evaluate_run(pipe, data, evaluator_run=evaluator, eval_config=val_config,
+                             split="val", seed=args.eval_seed, motion_checks=False)
+            sweep.append({"generation": changes, "top3": r["generation"]["top3"],
+                          "fid": r["generation"]["fid"],
+                          "matching_score": r["generation"]["matching_score"]})
+            print(f"[quality] val sampling {changes or 'config'}: top3 "
+                  f"{r['generation']['top3']['mean']:.3f} FID {r['generation']['fid']['mean']:.3f}",
+                  file=sys.stderr)
+        pipe.config = base
+    doc = {"case": "config_quality", "config": cfg.name, "data": str(data),
+           "clips_per_category": clips, "data_seed": args.data_seed, "eval_seed": args.eval_seed,
+           "repeats": repeats, "candidates": batch, "timings": timings,
+           "evaluator": evaluator.identity, "test": _summary_row(test),
+           "shuffled_prompts": {k: test["shuffled_prompts"][k]
+                                for k in ("top1", "top3", "matching_score")},
+           "sampling_sweep_val": sweep,
+           "best": {s: json.loads((run / s / "best" / "best.json").read_text())
+                    for s in ("mask", "res") if (run / s / "best" / "best.json").is_file()}}
+    _common.emit("quality", args, [doc])
+    if smoke and args.workdir is None:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def main() -> None:
     def extra(p):
         p.add_argument("--workdir", default=None,
                        help="resume from / keep the runs here (default: /tmp/tcat2m_quality for "
                             "a full run; a new temporary folder, removed after, for --smoke)")
         p.add_argument("--seeds", type=int, default=3)
-        p.add_argument("--clips-per-category", type=int, default=30)
+        p.add_argument("--clips-per-category", type=int, default=None,
+                       help="synthetic clips per action (default 30; --config: 300)")
         p.add_argument("--vq-steps", type=int, default=300)
         p.add_argument("--stage-steps", type=int, default=250)
         p.add_argument("--movement-steps", type=int, default=300)
         p.add_argument("--evaluator-steps", type=int, default=800)
         p.add_argument("--diversity-times", type=int, default=30)
         p.add_argument("--markdown", default=None, help="write the table to this file")
+        p.add_argument("--config", default=None,
+                       help="train and evaluate this config (e.g. small) instead of the TCC "
+                            "experiment (see the module docstring)")
+        p.add_argument("--data-seed", type=int, default=29, help="--config: the data's seed")
+        p.add_argument("--eval-seed", type=int, default=0, help="--config: evaluation seed")
+        p.add_argument("--sweep-sampling", action="store_true",
+                       help="--config: also evaluate a grid of sampling settings on val")
 
     args = _common.parse_args("TCC on/off quality experiment", extra)
+    if args.config is not None:
+        config_quality(args)
+        return
     from tcat2m_jax.compile_cache import enable_compilation_cache
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.eval.run_eval import evaluate_run

@@ -65,3 +65,28 @@ def test_the_residual_stage_drops_its_condition_at_its_own_rate():
     assert transformer_static("res", c)["cond_drop_prob"] == 0.2
     c = c.replace(transformer={"res_cond_drop_prob": 0.3})
     assert transformer_static("res", c)["cond_drop_prob"] == 0.3
+
+
+@pytest.mark.slow
+def test_the_quality_config_trains_a_few_steps_of_every_stage(tmp_path):
+    """configs/small.py (the CPU quality config, docs/quality.md) at its own sizes: two steps of
+    each stage on a small synthetic dataset, then one generation from the trained run."""
+    import numpy as np
+
+    import tcat2m_jax
+    from tcat2m_jax.data.synthetic import write_synthetic_dataset
+    from tcat2m_jax.train.transformer_loop import train_length, train_mask, train_res
+    from tcat2m_jax.train.vq_loop import train_vq
+
+    data, run = tmp_path / "data", tmp_path / "run"
+    write_synthetic_dataset(data, clips_per_category=3, seed=4)
+    every = {"checkpoint_every": 2, "eval_every": 2, "log_every": 1}
+    config = load_config("small").with_steps(2).replace(
+        vq_train={**every, "eval_windows": 8}, transformer_train=every)
+    for fn in (train_vq, train_mask, train_res, train_length):
+        summary = fn(config, data_dir=data, workdir=run, progress=False)
+        assert summary["final_step"] == 2 and not summary["interrupted"]
+    assert json.loads((run / "res" / "config.json").read_text())["name"] == "small"
+    motions = tcat2m_jax.load(run).generate(["a person walks forward"], lengths=[40], seed=0)
+    features, joints = motions.motion(0)
+    assert features.shape == (40, 263) and np.isfinite(joints).all()
