@@ -184,6 +184,56 @@ def _timed_stage(fn, *args, **kwargs) -> float:
     return time.perf_counter() - t0
 
 
+class StageTimes:
+    """Wall seconds of each stage, kept in `path` (JSON) across resumed invocations: a stage
+    that resumes adds its time to what the earlier invocations spent on it, one already done
+    adds nothing."""
+
+    def __init__(self, path: Path):
+        import json
+
+        self.path = path
+        self.seconds: dict[str, float] = (json.loads(path.read_text()) if path.is_file()
+                                          else {})
+
+    def run(self, name: str, fn, *args, **kwargs) -> None:
+        import json
+
+        self.seconds[name] = self.seconds.get(name, 0.0) + _timed_stage(fn, *args, **kwargs)
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.seconds, indent=1))
+        tmp.replace(self.path)
+
+
+def tokenizer_curve(cfg, run: Path, data: Path, evaluator, eval_config) -> list[dict]:
+    """Every kept tokenizer checkpoint (`W/vq/checkpoints/<step>`) measured on the validation
+    split with the evaluator: reconstruction top-1/3, FID, MPJPE root-aligned and global,
+    gait and jump checks (the tokenizer's ceiling along its learning curve)."""
+    from tcat2m_jax.eval.run_eval import evaluate_tokenizer
+    from tcat2m_jax.nn.model_state import merge_model
+    from tcat2m_jax.nn.models import build_tokenizer
+    from tcat2m_jax.train.checkpoint import Checkpointer
+    from tcat2m_jax.train.vq_step import init_vq_state
+
+    model_def, like = init_vq_state(build_tokenizer(cfg), cfg)
+    rows = []
+    with Checkpointer(run / "vq" / "checkpoints", keep=10_000, async_save=False) as ckpt:
+        for step in sorted(ckpt.all_steps()):
+            state, _ = ckpt.restore(step, like)
+            model = merge_model(model_def, state.params, state.model_state)
+            model.eval()
+            r = evaluate_tokenizer(model, state.extras["codebooks"].codebook, cfg, data,
+                                   evaluator_run=evaluator, eval_config=eval_config,
+                                   split="val")
+            rec, checks = r["reconstruction"], r["motion_checks"] or {}
+            rows.append({"step": int(step), **rec,
+                         "checks": {c: v["pass_rate"] for c, v in checks.items()}})
+            print(f"[quality] tokenizer step {step}: top3 {rec['top3']:.3f} FID "
+                  f"{rec['fid']:.3f} MPJPE {rec['mpjpe_mm']:.1f} / global "
+                  f"{rec['mpjpe_global_mm']:.1f} mm", file=sys.stderr)
+    return rows
+
+
 def _summary_row(result: dict) -> dict:
     """The numbers of one evaluation that the config report tabulates."""
     gen, gt, rec = result["generation"], result["ground_truth"], result["reconstruction"]
@@ -220,18 +270,19 @@ def config_quality(args: argparse.Namespace) -> None:
     if not jax.config.jax_compilation_cache_dir:
         enable_compilation_cache(root / "xla")
     data, ev_dir, run = root / "data", root / "evaluator_run", root / "run"
-    timings: dict[str, float] = {}
+    root.mkdir(parents=True, exist_ok=True)
+    times = StageTimes(root / "timings.json")
     if not (data / "all.txt").is_file():
-        timings["data_s"] = _timed_stage(write_synthetic_dataset, data,
-                                         clips_per_category=clips, seed=args.data_seed)
-    timings["evaluator_s"] = _timed_stage(train_evaluator, cfg, data_dir=data, workdir=ev_dir,
-                                          progress=not smoke)
+        times.run("data_s", write_synthetic_dataset, data, clips_per_category=clips,
+                  seed=args.data_seed)
+    times.run("evaluator_s", train_evaluator, cfg, data_dir=data, workdir=ev_dir,
+              progress=not smoke)
     evaluator = load_evaluator_run(ev_dir)
     for name, fn in (("vq", train_vq), ("mask", train_mask), ("res", train_res),
                      ("length", train_length)):
         kwargs = {"evaluator_run": evaluator} if name in ("mask", "res") else {}
-        timings[f"{name}_s"] = _timed_stage(fn, cfg, data_dir=data, workdir=run,
-                                            progress=not smoke, **kwargs)
+        times.run(f"{name}_s", fn, cfg, data_dir=data, workdir=run, progress=not smoke,
+                  **kwargs)
     pipe = load(run)
     eval_config = dataclasses.replace(cfg.eval, repeats=repeats, batch_size=batch,
                                       diversity_times=min(cfg.eval.diversity_times, batch * 3),
@@ -239,7 +290,9 @@ def config_quality(args: argparse.Namespace) -> None:
     t0 = time.perf_counter()
     test = evaluate_run(pipe, data, evaluator_run=evaluator, eval_config=eval_config,
                         seed=args.eval_seed, shuffled_baseline=True, progress=not smoke)
-    timings["eval_s"] = time.perf_counter() - t0
+    timings = {**times.seconds, "eval_s": time.perf_counter() - t0}
+    curve = tokenizer_curve(pipe.config, run, data, evaluator,
+                            dataclasses.replace(eval_config, repeats=1))
     print(format_report(test), file=sys.stderr)
     sweep = []
     if args.sweep_sampling:
@@ -262,7 +315,7 @@ def config_quality(args: argparse.Namespace) -> None:
            "evaluator": evaluator.identity, "test": _summary_row(test),
            "shuffled_prompts": {k: test["shuffled_prompts"][k]
                                 for k in ("top1", "top3", "matching_score")},
-           "sampling_sweep_val": sweep,
+           "sampling_sweep_val": sweep, "tokenizer_curve_val": curve,
            "best": {s: json.loads((run / s / "best" / "best.json").read_text())
                     for s in ("mask", "res") if (run / s / "best" / "best.json").is_file()}}
     _common.emit("quality", args, [doc])

@@ -5,6 +5,7 @@
     evaluate_generator(generate_fn, dataset, evaluator, *, word_vectorizer, mean, std, key,
                        eval_config, ...) -> dict   (the same for any generator of raw features)
     reconstruction_metrics(reconstruct_fn, dataset, evaluator, ...) -> dict
+    evaluate_tokenizer(vq_model, codebook, config, data_dir, *, evaluator_run, ...) -> dict
     resolve_evaluator(evaluator, *, dim_pose) -> T2MEvaluator   (a module or a checkpoint path)
     find_evaluator_stats(stats_dir, dataset) -> (mean_path, std_path)
 
@@ -13,9 +14,9 @@ What is measured, as in the official MoMask `eval_t2m_trans_res.py` / `utils/eva
 top-1/2/3, MM-Dist, FID, Diversity and MultiModality of the generated motions and the same
 (except FID) for the ground truth (`protocol.embedding_metrics`), over `repeats` repeats as
 mean and 95% interval (`protocol.aggregate`). Besides: the tokenizer's reconstruction of the
-ground truth (FID, R-precision, MM-Dist, MPJPE in mm, root-aligned per pose as the official
-`calculate_mpjpe`, over each clip's valid frames) and the foot-skating ratio of the generated
-motions (`physics.foot_skating_ratio`, toes of the skeleton).
+ground truth (FID, R-precision, MM-Dist, MPJPE in mm over each clip's valid frames, root-aligned
+per pose as the official `calculate_mpjpe` and global, with the root trajectory) and the
+foot-skating ratio of the generated motions (`physics.foot_skating_ratio`, toes of the skeleton).
 
 Evaluator inputs: motions in raw features are normalised with the *evaluator's* mean/std
 (not the dataset's) and zero past each length, as the official evaluation loader pads;
@@ -370,13 +371,16 @@ def _fid_halves(evaluator, batches: list[dict], key: jax.Array) -> float:
 
 def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray], np.ndarray], dataset,
                            evaluator: T2MEvaluator, *, word_vectorizer: WordVectorizer, mean,
-                           std, key: jax.Array, eval_config: EvalConfig,
-                           joints_num: int) -> dict[str, float]:
+                           std, key: jax.Array, eval_config: EvalConfig, joints_num: int,
+                           checks: MotionChecks | None = None) -> dict[str, float]:
     """Tokenizer reconstruction of the split: `reconstruct_fn(raw [B, T, F]) -> raw [B, T, F]`.
-    Returns fid, top1-3, matching_score, diversity (of the reconstructions) and mpjpe_mm."""
+    Returns fid, top1-3, matching_score, diversity (of the reconstructions), mpjpe_mm (each
+    pose's root moved to the origin) and mpjpe_global_mm (with the root trajectory: what makes
+    a walk travel instead of glide). `checks` (a `MotionChecks`) collects the gait and jump
+    checks of the reconstructions."""
     batches = _split_batches(dataset, word_vectorizer, mean, std, eval_config,
                              _caption_seed(key))
-    texts, recons, gts, errors = [], [], [], []
+    texts, recons, gts, errors, global_errors = [], [], [], [], []
     text_fn, motion_fn = protocol.text_embeddings_jit, protocol.motion_embeddings_jit
     for b in batches:
         recon = np.asarray(reconstruct_fn(b["raw"]), np.float32)
@@ -385,15 +389,50 @@ def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray], np.ndarray], d
         gts.append(np.asarray(motion_fn(evaluator, b["motions"], b["lengths"])))
         recons.append(np.asarray(motion_fn(
             evaluator, to_evaluator_space(recon, b["lengths"], mean, std), b["lengths"])))
-        err = np.asarray(metrics.mpjpe(_joints(jnp.asarray(b["raw"]), joints_num=joints_num),
-                                       _joints(jnp.asarray(recon), joints_num=joints_num)))
-        valid = np.arange(err.shape[1])[None, :] < b["lengths"][:, None]   # [B, T]
-        errors.append((err * valid).sum(axis=1) / valid.sum(axis=1))        # [B] metres
+        j_gt = _joints(jnp.asarray(b["raw"]), joints_num=joints_num)        # [B, T, J, 3]
+        j_rec = _joints(jnp.asarray(recon), joints_num=joints_num)
+        valid = np.arange(j_gt.shape[1])[None, :] < b["lengths"][:, None]   # [B, T]
+        for out_list, err in ((errors, metrics.mpjpe(j_gt, j_rec)),
+                              (global_errors, jnp.linalg.norm(j_rec - j_gt, axis=-1).mean(-1))):
+            out_list.append((np.asarray(err) * valid).sum(axis=1) / valid.sum(axis=1))  # [B] m
+        if checks is not None:
+            _check_motions(checks, recon, b["lengths"], b["category"], joints_num)
     out = protocol.embedding_metrics(texts, recons, gts, key=key,
                                      diversity_times=eval_config.diversity_times)
     out = {k: v for k, v in out.items() if not k.startswith("gt_")}
     out["mpjpe_mm"] = float(1000.0 * np.concatenate(errors).mean())
+    out["mpjpe_global_mm"] = float(1000.0 * np.concatenate(global_errors).mean())
     return out
+
+
+def evaluate_tokenizer(vq_model, codebook, config: Config, data_dir: str | Path, *, evaluator_run,
+                       eval_config: EvalConfig, split: str = "val", seed: int = 0,
+                       motion_checks: bool = True) -> dict[str, Any]:
+    """The tokenizer alone (`vq_model`, an `RVQVAE` in eval mode, its `codebook [Q, K, D]` and
+    the run's `config`) on `split` of `data_dir`, measured with the self-trained
+    `evaluator_run`: the reconstruction's metrics (`reconstruction_metrics`) and, with
+    `motion_checks`, its gait and jump checks ("motion_checks") against the train split's
+    bands. For a tokenizer's learning curve (one call per checkpoint) and its ceiling."""
+    from types import SimpleNamespace
+
+    from tcat2m_jax.data.dataset import MotionDataset
+
+    data_dir = Path(data_dir)
+    dataset = MotionDataset.load(data_dir, config.data, split)
+    evaluator, mean, std, vectorizer, _ = _self_trained(evaluator_run, dataset,
+                                                        config.data.feature_dim)
+    checks = None
+    if motion_checks and (data_dir / "train.txt").is_file():
+        references = motion_check_references(MotionDataset.load(data_dir, config.data, "train"),
+                                             joints_num=config.data.joints_num)
+        checks = MotionChecks(references, fps=dataset.config.fps,
+                              feet=FEET[config.data.joints_num])
+    reconstruct = _tokenizer_reconstructor(SimpleNamespace(vq_model=vq_model, codebook=codebook))
+    key = jax.random.fold_in(jax.random.key(seed), 1)
+    out = reconstruction_metrics(reconstruct, dataset, evaluator, word_vectorizer=vectorizer,
+                                 mean=mean, std=std, key=key, eval_config=eval_config,
+                                 joints_num=config.data.joints_num, checks=checks)
+    return {"reconstruction": out, "motion_checks": None if checks is None else checks.summary()}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -488,9 +527,14 @@ def evaluate_run(pipe, data_dir: str | Path, *,
             _pipeline_generator(pipe, shuffle=True), dataset, evaluator,
             key=jax.random.fold_in(key, 0), progress=progress, label="shuffled", **common
         )["generation"]
+    rec_checks = None
+    if references is not None:
+        rec_checks = MotionChecks(references, fps=dataset.config.fps, feet=FEET[joints_num])
     out["reconstruction"] = reconstruction_metrics(_tokenizer_reconstructor(pipe), dataset,
                                                    evaluator, key=jax.random.fold_in(key, 1),
-                                                   **common)
+                                                   checks=rec_checks, **common)
+    if rec_checks is not None and "motion_checks" in out:
+        out["motion_checks"]["reconstruction"] = rec_checks.summary()
     out["temporal"] = _tokenizer_temporal(pipe.vq_model, dataset)
     out.update(split=split, num_samples=num, seed=seed, eval_config=_as_dict(eval_config),
                evaluator=identity)
@@ -587,17 +631,20 @@ def format_report(result: Mapping[str, Any]) -> str:
 
 
 def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[str]:
-    """One line per checked category: the pass rates of the generated motions and of the
-    ground truth (`evaluate_generator`'s "motion_checks")."""
-    gen, gt = checks["generated"], checks["ground_truth"]
+    """One line per checked category: the pass rates of the generated motions, of the
+    tokenizer's reconstructions (when measured) and of the ground truth (`evaluate_run`'s
+    "motion_checks")."""
+    gen, gt, rec = checks["generated"], checks["ground_truth"], checks.get("reconstruction")
     lines = []
     for category in sorted(set(gen) | set(gt)):
-        g, t = gen.get(category), gt.get(category)
         what = ("root apex >= 0.8 x the ground truth's mean apex" if category == "jump" else
                 "feet alternate, lift, stride frequency and length in the ground truth's band")
+
         def rate(entry):
             return "n/a" if entry is None else f"{entry['pass_rate']:.3f} of {entry['samples']}"
-        lines.append(f"{prefix}{category}: generated {rate(g)}, ground truth {rate(t)} ({what})")
+        recon = "" if rec is None else f", reconstruction {rate(rec.get(category))}"
+        lines.append(f"{prefix}{category}: generated {rate(gen.get(category))}{recon}, "
+                     f"ground truth {rate(gt.get(category))} ({what})")
     return lines
 
 

@@ -154,7 +154,7 @@ def test_structure_and_finite(result):
     assert result["ground_truth"]["fid_halves"]["mean"] > 0  # the noise floor of FID
     # The gait / jump checks of the generated motions and of the ground truth, by category.
     checks = result["motion_checks"]
-    assert set(checks) == {"generated", "ground_truth"}
+    assert set(checks) == {"generated", "ground_truth", "reconstruction"}
     for side in checks.values():
         for category, entry in side.items():
             assert category in ("walk", "run", "jump")
@@ -167,7 +167,7 @@ def test_structure_and_finite(result):
         assert 0 <= g["top1"]["mean"] <= g["top2"]["mean"] <= g["top3"]["mean"] <= 1
     assert 0 <= result["generation"]["foot_skating_ratio"]["mean"] <= 1
     rec = result["reconstruction"]
-    assert {"fid", "mpjpe_mm", "top1", "matching_score", "diversity"} <= set(rec)
+    assert {"fid", "mpjpe_mm", "mpjpe_global_mm", "top1", "matching_score", "diversity"} <= set(rec)
     assert all(np.isfinite(v) for v in rec.values()) and rec["mpjpe_mm"] > 0
     assert len(result["repeats"]) == EVAL["repeats"]
     assert result["num_samples"] == 12 and result["split"] == "test"
@@ -194,9 +194,41 @@ def test_ground_truth_against_itself(setup):
     assert abs(r["fid"]) < 1e-3
     for k in ("top1", "top2", "top3", "matching_score", "foot_skating_ratio"):
         assert r[k] == r["gt_" + k], k
+    from tcat2m_jax.eval.gait import FEET, MotionChecks
+
+    references = run_eval.motion_check_references(
+        MotionDataset.load(s["data"], s["pipe"].config.data, "train"), joints_num=22)
+    gt_checks = run_eval.evaluate_generator(
+        lambda key, b: (b["raw"], b["lengths"]), dataset, s["evaluator"], key=jax.random.key(0),
+        check_references=references, **common)["motion_checks"]
+    checks = MotionChecks(references, fps=dataset.config.fps, feet=FEET[22])
     rec = run_eval.reconstruction_metrics(lambda raw: raw, dataset, s["evaluator"],
-                                          key=jax.random.key(1), **common)
-    assert abs(rec["fid"]) < 1e-3 and rec["mpjpe_mm"] == 0.0
+                                          key=jax.random.key(1), checks=checks, **common)
+    assert abs(rec["fid"]) < 1e-3 and rec["mpjpe_mm"] == rec["mpjpe_global_mm"] == 0.0
+    # The identity's gait and jump checks are the ground truth's (the same clips, one batch).
+    assert checks.summary() == gt_checks["ground_truth"] == gt_checks["generated"]
+
+
+def test_a_drifting_root_is_a_global_error_only(setup):
+    """A 'tokenizer' that adds 1 cm per frame to the root's forward velocity: every joint moves
+    with the root, so the root-aligned MPJPE stays 0 while the global one grows."""
+    s = setup
+    from tcat2m_jax.data.dataset import MotionDataset
+
+    dataset = MotionDataset.load(s["data"], s["pipe"].config.data, "test")
+    mean = np.load(s["stats"] / "eval_t2m_mean.npy").astype(np.float32)
+    std = np.load(s["stats"] / "eval_t2m_std.npy").astype(np.float32)
+
+    def drift(raw):
+        out = raw.copy()
+        out[..., 2] += 0.01   # root linear velocity (z, in the root's facing frame), m / frame
+        return out
+
+    rec = run_eval.reconstruction_metrics(
+        drift, dataset, s["evaluator"], key=jax.random.key(1), word_vectorizer=s["vectorizer"],
+        mean=mean, std=std, eval_config=EvalConfig(**dict(EVAL, repeats=1)), joints_num=22)
+    assert rec["mpjpe_mm"] < 1e-3
+    assert rec["mpjpe_global_mm"] > 50.0   # >= 1 cm x the mean frame index of ~10+ frame clips
 
 
 def test_to_evaluator_space():

@@ -57,6 +57,25 @@ def test_every_metric_with_an_interval(report):
     assert len(report["repeats"]) == EVAL["repeats"] and report["num_samples"] == 12
 
 
+def test_the_tokenizer_alone_measures_as_in_the_report(tiny_run, evaluator_dir, report):
+    """`evaluate_tokenizer` (one call per checkpoint for a tokenizer's curve) on the run's final
+    tokenizer gives the report's reconstruction numbers: the same split, seed and protocol."""
+    import dataclasses
+
+    import tcat2m_jax
+    from tcat2m_jax.io.run_dir import load_evaluator_run
+
+    pipe = tcat2m_jax.load(tiny_run["workdir"])
+    config = dataclasses.replace(pipe.config.eval, **report["eval_config"])
+    out = run_eval.evaluate_tokenizer(pipe.vq_model, pipe.codebook, pipe.config,
+                                      tiny_run["data"], evaluator_run=load_evaluator_run(
+                                          evaluator_dir), eval_config=config, split="test",
+                                      seed=report["seed"])
+    for name, value in report["reconstruction"].items():
+        assert out["reconstruction"][name] == pytest.approx(value, rel=1e-5, abs=1e-6), name
+    assert out["motion_checks"] == report["motion_checks"]["reconstruction"]
+
+
 def test_report_names_its_evaluator(report, evaluator_dir):
     ev = report["evaluator"]
     assert ev["kind"] == "self-trained" and ev["path"] == str(evaluator_dir / "evaluator" /
