@@ -1,7 +1,8 @@
 """Read `torch.save` checkpoints and TorchScript archives as numpy, without torch, safely.
 
-    read_torch_file(path) -> the saved object: dicts, lists, tuples, str, int, float, bool,
-        None and `np.ndarray` (every tensor rebuilt from its storage)
+    read_torch_file(path) -> the saved object: dicts (a state_dict an `OrderedDict` with its
+        `_metadata`), lists, tuples, str, int, float, bool, None, `collections.Counter` and
+        `np.ndarray` (every tensor rebuilt from its storage)
     torchscript_tensors(obj) -> {"a.b.weight": array}  (the tensors of a TorchScript module tree)
     CheckpointError (ValueError): any file that cannot be read this way, with the file named
 
@@ -14,13 +15,17 @@ plus `code/` and `constants.pkl`; its `data.pkl` pickles the module tree as obje
 `__torch__.*` classes whose attributes hold the parameters.
 
 Safety: `data.pkl` is read by an unpickler whose `find_class` allows only what a tensor
-checkpoint needs and maps each to a stand-in defined here (no torch or other module is ever
-imported): `torch._utils._rebuild_tensor_v2` / `_rebuild_parameter` (numpy rebuild),
-`collections.OrderedDict`, `torch.<T>Storage` (dtype markers, resolved by `persistent_load`),
-`argparse.Namespace` and TorchScript `__torch__.*` classes (plain attribute bags: the pickled
-attributes are stored as a dict, no code of the class runs), and `torch.jit._pickle.build_*list`
-/ `restore_type_tag` (plain lists). Anything else is refused with a `CheckpointError` naming the
-file and the global ("refused to load os.system"), before any object of it is created.
+checkpoint and the official trainers' bookkeeping need, and maps each to a stand-in defined here
+(no torch or other module is ever imported): `torch._utils._rebuild_tensor_v2` /
+`_rebuild_parameter` (numpy rebuild), `collections.OrderedDict` (state_dicts, `_metadata`
+included), `collections.Counter` (a learning-rate scheduler's `milestones`; rebuilt by
+`_counter` from the plain dict its pickle holds), `torch.<T>Storage` (dtype markers, resolved by
+`persistent_load`), `argparse.Namespace` and TorchScript `__torch__.*` classes (plain attribute
+bags: the pickled attributes are stored as a dict, no code of the class runs), and
+`torch.jit._pickle.build_*list` / `restore_type_tag` (plain lists). Anything else is refused with
+a `CheckpointError` naming the file and the global ("refused to load os.system"), before any
+object of it is created. The list, and why each entry is safe: docs/official_import.md
+("What the checkpoint reader accepts").
 """
 
 from __future__ import annotations
@@ -130,11 +135,34 @@ def _restore_type_tag(value, type_str=None):
     return value
 
 
+_COUNTER_KEYS = (int, float, str)
+
+
+def _counter(*args) -> collections.Counter:
+    """`collections.Counter` as its pickle rebuilds it (`Counter.__reduce__` is `(Counter,
+    (dict(self),))`; torch's MultiStepLR keeps `milestones` so): from one plain dict of number or
+    string keys and number counts, copied with `dict.update` (no method of the argument runs)."""
+    if len(args) > 1 or (args and type(args[0]) is not dict):
+        raise pickle.UnpicklingError("collections.Counter rebuilt from "
+                                     f"{', '.join(type(a).__name__ for a in args)}; expected "
+                                     "one plain dict")
+    counts = args[0] if args else {}
+    for key, count in dict.items(counts):
+        if type(key) not in _COUNTER_KEYS or type(count) not in (int, float):
+            raise pickle.UnpicklingError(
+                f"collections.Counter entry {type(key).__name__}: {type(count).__name__}; "
+                "expected number or string keys and number counts")
+    out = collections.Counter()
+    dict.update(out, counts)
+    return out
+
+
 _ALLOWED: dict[tuple[str, str], Any] = {
     ("torch._utils", "_rebuild_tensor_v2"): _rebuild_tensor_v2,
     ("torch._utils", "_rebuild_parameter"): _rebuild_parameter,
     ("torch._utils", "_rebuild_parameter_with_state"): _rebuild_parameter,
     ("collections", "OrderedDict"): collections.OrderedDict,
+    ("collections", "Counter"): _counter,
     ("argparse", "Namespace"): _bag_class("argparse.Namespace"),
     **{("torch.jit._pickle", f"build_{k}list"): _build_list
        for k in ("int", "float", "bool", "double", "tensor")},
@@ -158,8 +186,9 @@ class _Unpickler(pickle.Unpickler):
             return _bag_class(f"{module}.{name}")
         raise CheckpointError(
             f"{self.source}: refused to load {module}.{name}: a checkpoint may hold only "
-            "tensors, dicts, lists, numbers and strings (this file names another class or "
-            "function; it was not run)")
+            "tensors, dicts, lists, tuples, numbers, strings and torch's bookkeeping "
+            "(OrderedDict, Counter, Namespace); this file names another class or function, "
+            "and it was not run")
 
     def persistent_load(self, pid):
         if not (isinstance(pid, tuple) and len(pid) >= 5 and pid[0] == "storage"
@@ -209,8 +238,10 @@ def _prefix(archive: zipfile.ZipFile, path: Path) -> str:
 
 def read_torch_file(path: str | Path) -> Any:
     """The object saved in `path` (`torch.save` zip or `torch.jit.save` archive), tensors as
-    numpy arrays (their own dtype: float16/bfloat16 stay so). Raises `CheckpointError` for
-    anything else, or for a pickle that names a class outside the allowed set."""
+    numpy arrays (their own dtype: float16/bfloat16 stay so); a state_dict stays an
+    `OrderedDict` (with its `_metadata`), a scheduler's `milestones` a `collections.Counter`.
+    Raises `CheckpointError` for anything else, or for a pickle that names a class outside the
+    allowed set."""
     path = Path(path)
     with _open(path) as archive:
         prefix = _prefix(archive, path)

@@ -2,12 +2,15 @@
 
 Fixtures tests/fixtures/torch/*: written by torch 2.13.0 (tests/fixtures/make_torch_fixtures.py);
 `*_expected.npz` hold torch's own view of the same tensors (`.numpy()` of `torch.load` /
-`torch.jit.load(...).state_dict()`).
+`torch.jit.load(...).state_dict()`), release/manifest.json its view of the official trainers'
+bookkeeping (`torch_view`).
 """
 
 from __future__ import annotations
 
+import builtins
 import collections
+import hashlib
 import os
 import pickle
 import zipfile
@@ -24,7 +27,8 @@ from tcat2m_jax.formats.torch_zip import (
     torchscript_tensors,
     write_torch_file,
 )
-from tests.conftest import ROOT
+from tests.conftest import GOLDEN, ROOT
+from tests.fixtures.release_checkpoints import manifest, rebuild
 
 FIXTURES = ROOT / "tests" / "fixtures" / "torch"
 
@@ -50,6 +54,40 @@ def test_reads_what_torch_save_wrote():
     assert obj["opt"].type_name == "argparse.Namespace"
     assert (obj["ep"], obj["total_it"]) == (12, 3400)
     assert obj["nested"] == [1, 2.5, "three", None, (True, False)]
+
+
+@pytest.mark.parametrize("name", ["vq.tar", "mask.tar", "res.tar", "length.tar",
+                                  "evaluator.tar"])
+def test_reads_the_official_trainers_checkpoints(golden, tmp_path, name):
+    """The files torch wrote as the official trainers save them (state_dicts, AdamW / Adam
+    `optimizer.state_dict()` and `MultiStepLR.state_dict()` after 4 steps): every entry as
+    torch saw it (manifest.json's `torch_view`), the weights equal to the golden ones."""
+    golden("rvqvae_frb")  # skips without ../shared/golden
+    want = manifest()["files"][name]["torch_view"]
+    obj = read_torch_file(rebuild(name, tmp_path / name, GOLDEN))
+    assert sorted(obj) == want["keys"]
+    assert {k: obj[k] for k in want["scalars"]} == want["scalars"]
+    for key, metadata in want["metadata"].items():  # state_dicts: OrderedDict + _metadata
+        assert isinstance(obj[key], collections.OrderedDict)
+        assert obj[key]._metadata == metadata
+        assert all(isinstance(v, np.ndarray) for v in obj[key].values())
+    for key, opt in want["optimizers"].items():
+        groups = obj[key]["param_groups"]
+        assert [dict(g, betas=list(g["betas"])) for g in groups] == opt["param_groups"]
+        assert all(isinstance(g["betas"], tuple) for g in groups)  # (0.9, 0.99): a tuple
+        assert groups[0]["foreach"] is None and groups[0]["amsgrad"] is False
+        state = obj[key]["state"]
+        assert sorted(state) == sorted(int(i) for i in opt["state"]) and state
+        for i, entry in opt["state"].items():
+            got = state[int(i)]
+            assert got["step"].shape == () and float(got["step"]) == entry["step"]
+            for k in ("exp_avg", "exp_avg_sq"):
+                assert hashlib.sha256(got[k].tobytes()).hexdigest()[:16] == entry[k]
+    for key, sched in want["schedulers"].items():
+        milestones = obj[key]["milestones"]
+        assert type(milestones) is collections.Counter
+        assert sorted(map(list, milestones.items())) == sched["milestones"]
+        assert dict(obj[key], milestones=sched["milestones"]) == sched
 
 
 def test_reads_a_torchscript_archive():
@@ -122,7 +160,7 @@ def test_malicious_pickle_is_refused_and_nothing_runs(tmp_path, suffix):
 
 def test_other_classes_are_refused(tmp_path):
     for payload, name in [
-        (pickle.dumps(collections.Counter(a=1), protocol=2), "collections.Counter"),
+        (pickle.dumps(collections.defaultdict(int, a=1), protocol=2), "collections.defaultdict"),
         (pickle.dumps(np.float32(1.0), protocol=2), "numpy"),
         (b"\x80\x02cbuiltins\neval\nX\x04\x00\x00\x001+1\x85R.", "builtins.eval"),
         (b"\x80\x02ctorch\nload\n)R.", "torch.load"),
@@ -130,6 +168,155 @@ def test_other_classes_are_refused(tmp_path):
         path = _zip_with_pickle(tmp_path / "x.tar", payload)
         with pytest.raises(CheckpointError, match=rf"x.tar: refused to load {name}"):
             read_torch_file(path)
+
+
+# --- the bookkeeping allowances (Counter, OrderedDict with _metadata, optimizer and scheduler
+# states) let no code through: each is tried with a payload that would create `marker`.
+
+
+class EvilCounter(collections.Counter):
+    """A Counter subclass: pickled by reference to this class (`tests...EvilCounter`)."""
+
+
+class ShellCounter(collections.Counter):
+    """A Counter subclass whose pickle is a call of os.system."""
+
+    def __init__(self, command=""):
+        super().__init__({150000: 1})
+        self.command = command
+
+    def __reduce__(self):
+        return (os.system, (self.command,))
+
+
+class SmuggledMilestones:
+    """Pickles as `collections.Counter({150000: <os.system call>})`: the allowed global, with
+    the call inside its argument."""
+
+    def __init__(self, command):
+        self.command = command
+
+    def __reduce_ex__(self, protocol):
+        return (collections.Counter, ({150000: _Shell(self.command), 250000: 1},))
+
+
+class NestedReduceEx:
+    """`__reduce_ex__` returning allowed callables around one whose own `__reduce_ex__` is
+    eval: an OrderedDict whose items, or whose BUILD state, or a Counter whose dict, holds it."""
+
+    def __init__(self, command, how):
+        self.command, self.how = command, how
+
+    def __reduce_ex__(self, protocol):
+        inner = _Eval(f"__import__('os').system({self.command!r})")
+        if self.how == "items":
+            return (collections.OrderedDict, (), None, None, iter([("w", inner)]))
+        if self.how == "build_state":  # what a state_dict's _metadata rides on
+            return (collections.OrderedDict, (), {"_metadata": inner})
+        return (collections.Counter, ({1: NestedReduceEx(self.command, "items")},))
+
+
+class _Eval:
+    def __init__(self, source):
+        self.source = source
+
+    def __reduce_ex__(self, protocol):
+        return (builtins.eval, (self.source,))
+
+
+def _scheduler(milestones) -> dict:
+    return {"milestones": milestones, "gamma": 0.1, "base_lrs": [2e-4], "last_epoch": 4,
+            "_step_count": 5, "_is_initial": False, "_get_lr_called_within_step": False,
+            "_last_lr": [2e-4]}
+
+
+def _official(**changes) -> dict:
+    """An official-trainer checkpoint's layout, as plain Python objects."""
+    obj = {"vq_model": _with_metadata(collections.OrderedDict([("", {"version": 1})])),
+           "opt_vq_model": {"state": {0: {"step": 4.0}}, "param_groups": [
+               {"lr": 2e-4, "betas": (0.9, 0.99), "foreach": None, "fused": None,
+                "amsgrad": False, "params": [0]}]},
+           "scheduler": _scheduler(collections.Counter({150000: 1, 250000: 1})),
+           "ep": 3, "total_it": 30}
+    obj.update(changes)
+    return obj
+
+
+@pytest.mark.parametrize("protocol", [2, 4])
+def test_the_official_layout_itself_is_read(tmp_path, protocol):
+    path = _zip_with_pickle(tmp_path / "ok.tar", pickle.dumps(_official(), protocol=protocol))
+    obj = read_torch_file(path)
+    assert obj == _official() and type(obj["scheduler"]["milestones"]) is collections.Counter
+    assert obj["vq_model"]._metadata == {"": {"version": 1}}
+
+
+_CASES = {
+    "counter_subclass": lambda cmd: _official(scheduler=_scheduler(EvilCounter({150000: 1}))),
+    "counter_subclass_reducing_to_system": lambda cmd: _official(
+        scheduler=_scheduler(ShellCounter(cmd))),
+    "system_in_milestones": lambda cmd: _official(scheduler=_scheduler(SmuggledMilestones(cmd))),
+    "system_in_scheduler": lambda cmd: _official(
+        scheduler=dict(_scheduler(collections.Counter({1: 1})), gamma=_Shell(cmd))),
+    "system_in_optimizer_state": lambda cmd: _official(
+        opt_vq_model={"state": {0: {"step": _Shell(cmd)}}, "param_groups": []}),
+    "system_in_param_groups": lambda cmd: _official(
+        opt_vq_model={"state": {}, "param_groups": [{"betas": (0.9, _Shell(cmd))}]}),
+    "system_in_metadata": lambda cmd: _official(vq_model=_with_metadata(
+        {"": {"version": _Shell(cmd)}})),
+    "nested_reduce_ex_items": lambda cmd: _official(vq_model=NestedReduceEx(cmd, "items")),
+    "nested_reduce_ex_build_state": lambda cmd: _official(
+        vq_model=NestedReduceEx(cmd, "build_state")),
+    "nested_reduce_ex_counter": lambda cmd: _official(
+        scheduler=_scheduler(NestedReduceEx(cmd, "counter"))),
+}
+
+
+def _with_metadata(metadata) -> collections.OrderedDict:
+    state_dict = collections.OrderedDict(w=1.0)
+    state_dict._metadata = metadata
+    return state_dict
+
+
+@pytest.mark.parametrize("protocol", [2, 4])
+@pytest.mark.parametrize("case", sorted(_CASES))
+def test_bookkeeping_allowances_let_no_code_run(tmp_path, protocol, case):
+    marker = tmp_path / "ran"
+    payload = pickle.dumps(_CASES[case](f"touch {marker}"), protocol=protocol)
+    path = _zip_with_pickle(tmp_path / "net_best_fid.tar", payload)
+    refused = {"counter_subclass": r"tests\.formats\.test_torch_zip\.EvilCounter",
+               "nested_reduce_ex_items": r"(builtins|__builtin__)\.eval",
+               "nested_reduce_ex_build_state": r"(builtins|__builtin__)\.eval",
+               "nested_reduce_ex_counter": r"(builtins|__builtin__)\.eval"}.get(
+        case, r"(os|posix)\.system")
+    with pytest.raises(CheckpointError, match=rf"net_best_fid.tar: refused to load {refused}"):
+        read_torch_file(path)
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("case", sorted(set(_CASES) - {"counter_subclass"}))
+def test_the_refused_payloads_are_live(tmp_path, case):
+    """The check above can fail: Python's own unpickler runs each payload's command."""
+    marker = tmp_path / "ran"
+    pickle.loads(pickle.dumps(_CASES[case](f"touch {marker}"), protocol=2))
+    assert marker.exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (b"X\x03\x00\x00\x00abc\x85", "rebuilt from str"),  # Counter("abc"): an iterable
+    (b"ccollections\nOrderedDict\n)R\x85", "rebuilt from OrderedDict"),  # a dict subclass
+    (b"}K\x01K\x02s}\x86", "rebuilt from dict, dict"),
+    (b"}\x88K\x01s\x85", "entry bool: int"),  # {True: 1}
+    (b"}K\x01X\x01\x00\x00\x00as\x85", "entry int: str"),  # {1: "a"}
+])
+def test_counter_is_rebuilt_only_from_a_plain_dict_of_counts(tmp_path, args, message):
+    path = _zip_with_pickle(tmp_path / "c.tar", b"\x80\x02ccollections\nCounter\n" + args
+                            + b"R.")
+    with pytest.raises(CheckpointError, match=rf"c.tar: corrupt .*Counter.*{message}"):
+        read_torch_file(path)
+    # NEWOBJ (cls.__new__) on the stand-in is no way around it either.
+    path = _zip_with_pickle(tmp_path / "n.tar", b"\x80\x02ccollections\nCounter\n)\x81.")
+    with pytest.raises(CheckpointError, match="n.tar: corrupt"):
+        read_torch_file(path)
 
 
 def test_files_that_are_not_torch_zips(tmp_path):

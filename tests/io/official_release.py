@@ -5,26 +5,30 @@
 
 Weights are the golden fixtures' (`../shared/golden`, the official modules' own): the tokenizer
 from rvqvae_frb.npz (its refine_* tensors always, as the official RVQVAE builds them; dropped
-for a MoMask-like tokenizer with `kcb=False, frb_flag=None`), the residual transformer from
-rtrans_text_shareweight.npz, the length estimator from length_estimator.npz, the masked
-transformer as the torch-written tests/fixtures/torch/mtrans_official.tar (HumanML3D) or from
-mtrans_text.npz. KIT-like folders cut the 263-wide axes to 251 (weights then have no golden
-outputs; they test the import, not parity). The CLIP file is a 1-layer, width-8 text tower in
-OpenAI's key names with the full 49408-token vocabulary, written by `write_torch_file`.
+for a MoMask-like tokenizer with `kcb=False, frb_flag=None`), the masked transformer from
+mtrans_text.npz, the residual transformer from rtrans_text_shareweight.npz, the length
+estimator from length_estimator.npz, the T2M evaluator (`text_mot_match/model/finest.tar`) from
+eval_wrapper_motion_emb.npz + eval_text_enc.npz. In a HumanML3D-like folder every checkpoint of
+those weights is the file torch wrote as the official trainers save it, optimizer and scheduler
+state included (tests/fixtures/torch/release/, put back together by
+tests/fixtures/release_checkpoints.py). KIT-like folders cut the 263-wide axes to 251 (weights
+then have no golden outputs; they test the import, not parity) and, like the MoMask-like
+tokenizer, are written by `write_torch_file` (weights and `ep`/`total_it` only). The CLIP file
+is a 1-layer, width-8 text tower in OpenAI's key names with the full 49408-token vocabulary,
+written by `write_torch_file`.
 """
 
 from __future__ import annotations
 
 import collections
-import shutil
 from pathlib import Path
 
 import numpy as np
 
 from tcat2m_jax.formats.torch_zip import Namespace, write_torch_file
-from tests.conftest import ROOT, SHARED_DATA
+from tests.conftest import GOLDEN, SHARED_DATA
+from tests.fixtures.release_checkpoints import rebuild
 
-TORCH_FIXTURES = ROOT / "tests" / "fixtures" / "torch"
 VQ, MASK, RES = "rvq_fixture", "t2m_fixture", "tres_fixture"
 
 
@@ -88,9 +92,13 @@ def write_release(root: Path, golden, *, dataset: str = "t2m", kcb: bool = True,
     if frb_flag is not None:
         vq_opt["frb_flag"] = frb_flag
     write_opt(d / VQ / "opt.txt", vq_opt)
-    write_torch_file(d / VQ / "model" / "net_best_fid.tar",
-                     {"vq_model": vq_state, "ep": 50, "total_it": 30000,
-                      "opt": Namespace(vq_opt)})
+    vq_ckpt = d / VQ / "model" / "net_best_fid.tar"
+    torch_written = dataset == "t2m"
+    if torch_written and (kcb or frb_flag is not None):  # the golden tokenizer as it is
+        rebuild("vq.tar", vq_ckpt, GOLDEN)
+    else:
+        write_torch_file(vq_ckpt, {"vq_model": vq_state, "ep": 50, "total_it": 30000,
+                                   "opt": Namespace(vq_opt)})
     if dataset == "t2m":
         mean = np.load(SHARED_DATA / "humanml3d" / "Mean.npy").astype(np.float32)
         std = np.load(SHARED_DATA / "humanml3d" / "Std.npy").astype(np.float32)
@@ -105,19 +113,22 @@ def write_release(root: Path, golden, *, dataset: str = "t2m", kcb: bool = True,
     tr_opt = dict(dataset_name=dataset, vq_name=VQ, latent_dim=64, ff_size=128, n_layers=2,
                   n_heads=4, dropout=0.0, cond_drop_prob=0.1)
     write_opt(d / MASK / "opt.txt", dict(tr_opt, name=MASK))
-    if dataset == "t2m":  # the file torch itself wrote
-        (d / MASK / "model").mkdir(parents=True)
-        shutil.copy(TORCH_FIXTURES / "mtrans_official.tar", d / MASK / "model" / "latest.tar")
+    write_opt(d / RES / "opt.txt", dict(tr_opt, name=RES, share_weight=True))
+    if torch_written:
+        rebuild("mask.tar", d / MASK / "model" / "latest.tar", GOLDEN)
+        rebuild("res.tar", d / RES / "model" / "net_best_fid.tar", GOLDEN)
+        if length:
+            rebuild("length.tar", d / "length_estimator" / "model" / "finest.tar", GOLDEN)
+        rebuild("evaluator.tar", d / "text_mot_match" / "model" / "finest.tar", GOLDEN)
     else:
         write_torch_file(d / MASK / "model" / "latest.tar",
                          {"t2m_transformer": mask_state, "ep": 7, "total_it": 1234})
-    write_opt(d / RES / "opt.txt", dict(tr_opt, name=RES, share_weight=True))
-    write_torch_file(d / RES / "model" / "net_best_fid.tar",
-                     {"res_transformer": res_state, "ep": 9, "total_it": 4321,
-                      "opt": Namespace(tr_opt)})
-    if length:
-        write_torch_file(d / "length_estimator" / "model" / "finest.tar",
-                         {"estimator": _params(golden, "length_estimator"), "epoch": 3})
-    (d / "text_mot_match" / "model").mkdir(parents=True)
+        write_torch_file(d / RES / "model" / "net_best_fid.tar",
+                         {"res_transformer": res_state, "ep": 9, "total_it": 4321,
+                          "opt": Namespace(tr_opt)})
+        if length:
+            write_torch_file(d / "length_estimator" / "model" / "finest.tar",
+                             {"estimator": _params(golden, "length_estimator"), "epoch": 3})
+        (d / "text_mot_match" / "model").mkdir(parents=True)
     write_torch_file(root / "ViT-B-32.pt", clip_state())
     return root

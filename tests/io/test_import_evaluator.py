@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from tcat2m_jax.formats.torch_zip import CheckpointError, write_torch_file
+from tcat2m_jax.formats.torch_zip import CheckpointError, read_torch_file, write_torch_file
 from tcat2m_jax.io.import_evaluator import (
     import_evaluator,
     import_motion_encoder,
@@ -17,6 +17,8 @@ from tcat2m_jax.io.import_evaluator import (
     read_evaluator_checkpoint,
 )
 from tcat2m_jax.nn.evaluator import MotionEncoderBiGRUCo, T2MEvaluator
+from tests.conftest import GOLDEN
+from tests.fixtures.release_checkpoints import rebuild
 
 SIZES = dict(dim_pose=263, dim_text_hidden=16, dim_motion_hidden=32, dim_movement_enc_hidden=32,
              dim_movement_latent=24, dim_coemb_hidden=24)
@@ -66,14 +68,13 @@ def test_strict_and_shape_errors(golden):
 
 
 def test_official_tar_layout(golden, tmp_path):
-    """A finest.tar-like checkpoint: the three state_dicts under their names, plus an
-    optimizer entry and an epoch that the importer ignores."""
+    """finest.tar as the T2M evaluator's trainer saves it, written by torch
+    (tests/fixtures/torch/release/evaluator.tar): the three state_dicts under their names, plus
+    the two Adam `optimizer.state_dict()`s, `epoch` and `iter`, which the importer ignores."""
     state, w, _ = _state(golden)
-    ckpt = {e: {k[len(e) + 1:]: np.array(v) for k, v in state.items()
-                if k.startswith(e + ".")} for e in ("movement_encoder", "text_encoder",
-                                                   "motion_encoder")}
-    ckpt.update(opt_motion_encoder={"state": {}, "param_groups": []}, epoch=3)
-    path = write_torch_file(tmp_path / "finest.tar", ckpt)
+    path = rebuild("evaluator.tar", tmp_path / "finest.tar", GOLDEN)
+    assert {"opt_text_encoder", "opt_motion_encoder", "epoch", "iter"} <= set(
+        read_torch_file(path))
     flat = read_evaluator_checkpoint(path)
     assert set(flat) == set(state)
     ev = load_evaluator(path, **SIZES)
