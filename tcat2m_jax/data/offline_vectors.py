@@ -37,19 +37,16 @@ _WEIGHT = "embeddings.word_embeddings.weight"
 @functools.lru_cache(maxsize=2)
 def _minilm(model_dir: str | None):
     from safetensors.numpy import load_file
-    from tokenizers import Tokenizer
 
     from tcat2m_jax.nn.text import file_digest
-    from tcat2m_jax.nn.text.bert import find_minilm_dir
+    from tcat2m_jax.nn.text.bert import find_minilm_dir, load_wordpiece_tokenizer
 
     folder = find_minilm_dir(model_dir)
     weights = folder / "model.safetensors"
     table = load_file(weights)
     if _WEIGHT not in table:
         raise KeyError(f"{weights}: no {_WEIGHT!r}; expected all-MiniLM-L6-v2's weights")
-    tokenizer = Tokenizer.from_file(str(folder / "tokenizer.json"))
-    tokenizer.no_padding()
-    tokenizer.no_truncation()
+    tokenizer = load_wordpiece_tokenizer(folder / "tokenizer.json", max_length=None)
     return np.asarray(table[_WEIGHT], np.float32), tokenizer, f"minilm-input-{file_digest(weights)}"
 
 

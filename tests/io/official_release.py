@@ -2,6 +2,7 @@
 
     write_release(root, golden, *, dataset="t2m", kcb=True, frb_flag=True, length=True)
         -> root (SRC for `tcat2m import-official`)
+    python -m tests.io.official_release OUT   (the HumanML3D-like one, from ../shared/golden)
 
 Weights are the golden fixtures' (`../shared/golden`, the official modules' own): the tokenizer
 from rvqvae_frb.npz (its refine_* tensors always, as the official RVQVAE builds them; dropped
@@ -132,3 +133,14 @@ def write_release(root: Path, golden, *, dataset: str = "t2m", kcb: bool = True,
         (d / "text_mot_match" / "model").mkdir(parents=True)
     write_torch_file(root / "ViT-B-32.pt", clip_state())
     return root
+
+
+def _golden_npz(name: str) -> dict[str, np.ndarray]:
+    with np.load(GOLDEN / f"{name}.npz", allow_pickle=False) as f:
+        return {k: f[k] for k in f.files}
+
+
+if __name__ == "__main__":  # the HumanML3D-like release, for `./run.sh unlocked`
+    import sys
+
+    print(write_release(Path(sys.argv[1]), _golden_npz))

@@ -184,6 +184,29 @@ def load_bert_state_dict(model: Bert, state: dict[str, np.ndarray], *,
         raise ValueError(f"{source}: has more than the configured {len(model.layers)} layers")
 
 
+def load_wordpiece_tokenizer(path: str | Path, *, max_length: int | None):
+    """The `tokenizers` tokenizer of `path` (a `tokenizer.json`) without padding, truncating to
+    `max_length` tokens (None: not at all). Returns what encodes: an object with `encode(text,
+    add_special_tokens=...)`, `encode_batch(texts)` (each result's `.ids` a list of ints) and
+    `token_to_id`. tokenizers 0.x sets these on the `Tokenizer`, which encodes itself; 1.x sets
+    them as its `padding` / `truncation` attributes and encodes with the `CompiledTokenizer`
+    that `compile()` returns (the 0.x `no_padding()` / `enable_truncation()` are gone)."""
+    import tokenizers
+
+    tokenizer = tokenizers.Tokenizer.from_file(str(path))
+    if hasattr(tokenizer, "compile"):  # tokenizers >= 1.0
+        tokenizer.padding = None
+        tokenizer.truncation = (None if max_length is None
+                                else tokenizers.Truncation(max_length=max_length))
+        return tokenizer.compile()
+    tokenizer.no_padding()
+    if max_length is None:
+        tokenizer.no_truncation()
+    else:
+        tokenizer.enable_truncation(max_length=max_length)
+    return tokenizer
+
+
 def find_minilm_dir(model_dir: str | Path | None = None) -> Path:
     """The folder holding all-MiniLM-L6-v2's files, with a clear error when it is missing."""
     if model_dir is None:
@@ -244,7 +267,6 @@ class MiniLMEncoder:
              max_batch: int = 256) -> MiniLMEncoder:
         """Read weights and tokenizer from `model_dir` (default: the installed wheel)."""
         from safetensors.numpy import load_file
-        from tokenizers import Tokenizer
 
         model_dir = find_minilm_dir(model_dir)
         cfg = BertConfig.from_hf_json(model_dir / "config.json")
@@ -252,9 +274,7 @@ class MiniLMEncoder:
         model = nnx.eval_shape(lambda: Bert(cfg, rngs=nnx.Rngs(0)))
         load_bert_state_dict(model, load_file(weights), source=str(weights))
         check_loaded(model, str(weights))
-        tokenizer = Tokenizer.from_file(str(model_dir / "tokenizer.json"))
-        tokenizer.no_padding()
-        tokenizer.enable_truncation(max_length=max_length)
+        tokenizer = load_wordpiece_tokenizer(model_dir / "tokenizer.json", max_length=max_length)
         return cls(model, tokenizer, identity=f"minilm-{file_digest(weights)}",
                    max_length=max_length, max_batch=max_batch)
 
