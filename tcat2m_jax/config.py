@@ -54,6 +54,8 @@ class DataConfig:
     window_size: int = 64  # VQ training windows
     num_categories: int = 110  # KIT: 52
     category_file: str | None = None  # user-supplied id -> category JSON mapping
+    # Root and foot-contact dims weigh this much more in normalised space (MoMask: 5).
+    feat_bias: float = 1.0
 
     def __post_init__(self):
         _check(self.dataset in ("humanml3d", "kit"), "data", "dataset", "'humanml3d' or 'kit'",
@@ -68,6 +70,7 @@ class DataConfig:
                "min_motion_length", "0 < min <= max_motion_length", self.min_motion_length)
         _check(self.num_categories >= 1, "data", "num_categories", ">= 1", self.num_categories)
         _check(self.fps > 0, "data", "fps", "> 0", self.fps)
+        _check(self.feat_bias > 0, "data", "feat_bias", "> 0", self.feat_bias)
         _check(self.max_clip_length > self.min_motion_length, "data", "max_clip_length",
                f"> min_motion_length={self.min_motion_length}", self.max_clip_length)
 
@@ -208,6 +211,9 @@ class TransformerConfig:
     ff_dim: int = 1024
     dropout: float = 0.2
     cond_drop_prob: float = 0.1
+    # The residual transformer's own (official residual recipe: cdp 0.2, MoMask README and the
+    # release's `tres_..._cdp0.2_sw` name; the masked transformer's is 0.1).
+    res_cond_drop_prob: float = 0.2
     text_condition: Literal["pooled", "sequence"] = "pooled"
     share_weight: bool = True  # residual transformer, as in the official recipe
     activation: Literal["gelu", "relu"] = "gelu"  # exact-erf GELU, as the official layers
@@ -222,6 +228,8 @@ class TransformerConfig:
         _check(0.0 <= self.dropout < 1.0, "transformer", "dropout", "in [0, 1)", self.dropout)
         _check(0.0 <= self.cond_drop_prob < 1.0, "transformer", "cond_drop_prob", "in [0, 1)",
                self.cond_drop_prob)
+        _check(0.0 <= self.res_cond_drop_prob < 1.0, "transformer", "res_cond_drop_prob",
+               "in [0, 1)", self.res_cond_drop_prob)
         _check(self.text_condition in ("pooled", "sequence"), "transformer", "text_condition",
                "'pooled' or 'sequence'", self.text_condition)
         _check(self.activation in ("gelu", "relu"), "transformer", "activation",
@@ -415,6 +423,23 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     evaluator: EvaluatorConfig = field(default_factory=EvaluatorConfig)
 
+    def with_steps(self, steps: int) -> Config:
+        """This config trained `steps` steps per stage (tokenizer and transformers), the
+        warm-up and the learning-rate milestones scaled in proportion, so that a milestone never
+        lands past the end (where it would never act) or the warm-up outlast the run."""
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+            raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+
+        def scaled(section):
+            ratio = steps / section.num_steps
+            return {"num_steps": steps,
+                    "warmup_steps": min(int(round(section.warmup_steps * ratio)), steps),
+                    "lr_milestones": tuple(sorted({min(int(round(m * ratio)), steps)
+                                                   for m in section.lr_milestones}))}
+
+        return self.replace(vq_train=scaled(self.vq_train),
+                            transformer_train=scaled(self.transformer_train))
+
     def replace(self, **sections: Any) -> Config:
         """`cfg.replace(vq_train={"num_steps": 10})`: update fields of sections by dict."""
         updates = {}
@@ -449,7 +474,8 @@ class Config:
 
 
 def load_config(name_or_path: str) -> Config:
-    """A config by preset name (`tiny`, `humanml3d`, `kit`) or by path to a `get_config()` file."""
+    """A config by preset name (`tiny`, `small`, `humanml3d`, `kit`) or by path to a
+    `get_config()` file."""
     import importlib
     import importlib.util
     from pathlib import Path
@@ -467,7 +493,7 @@ def load_config(name_or_path: str) -> Config:
         except ModuleNotFoundError:
             raise ValueError(
                 f"--config: unknown preset {name_or_path!r}; expected one of "
-                f"'tiny', 'humanml3d', 'kit' or a path to a .py file with get_config()"
+                f"'tiny', 'small', 'humanml3d', 'kit' or a path to a .py file with get_config()"
             ) from None
     if not hasattr(module, "get_config"):
         raise ValueError(f"--config: {name_or_path} defines no get_config()")
