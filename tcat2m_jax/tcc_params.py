@@ -37,8 +37,13 @@ class TCCLoss:
     loss_type: the per-step loss (`step_terms`); similarity: "l2" (minus the squared distance)
     or "cosine" (the dot product); temperature: divides the similarities (after D);
     label_smoothing: of "classification"; variance_lambda: weight of log sigma^2 in the
-    "_var" losses; huber_delta: of the Huber losses; normalize_indices: regression indices
-    divided by the valid length; normalize_embeddings: L2-normalise every step first.
+    "_var" losses; variance_eps: added to the soft neighbour's variance before its log and
+    reciprocal in the "_var" losses (1e-8: the official constant, under which a neighbour
+    peaked on the wrong step costs up to 1e8 x its squared residual; a larger one bounds that
+    and keeps the gradient that widens the neighbour; docs/quality.md); huber_delta: of the
+    Huber losses; normalize_indices:
+    regression indices divided by the valid length; normalize_embeddings: L2-normalise every
+    step first.
     """
 
     loss_type: LossType = "regression_mse_var"
@@ -46,6 +51,7 @@ class TCCLoss:
     temperature: float = 0.1
     label_smoothing: float = 0.1
     variance_lambda: float = 0.001
+    variance_eps: float = 1e-8
     huber_delta: float = 0.1
     normalize_indices: bool = True
     normalize_embeddings: bool = False
@@ -55,11 +61,14 @@ class TCCLoss:
         check_similarity(self.similarity)
         if not self.temperature > 0:
             raise ValueError(f"temperature: expected > 0, got {self.temperature!r}")
+        if not self.variance_eps > 0:
+            raise ValueError(f"variance_eps: expected > 0, got {self.variance_eps!r}")
 
     def terms_kwargs(self) -> dict[str, Any]:
         """The keywords of `step_terms` that these parameters set."""
         return dict(loss_type=self.loss_type, label_smoothing=self.label_smoothing,
-                    variance_lambda=self.variance_lambda, huber_delta=self.huber_delta,
+                    variance_lambda=self.variance_lambda, variance_eps=self.variance_eps,
+                    huber_delta=self.huber_delta,
                     normalize_indices=self.normalize_indices)
 
 

@@ -56,6 +56,8 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "vq": ("data", "tcc", "vq", "vq_train"),
     **{stage: _TRANSFORMER_SECTIONS for stage in STAGES},
 }
+# What `tcat2m train-evaluator` reads: a tokenizer or transformer setting never blocks resuming it.
+EVALUATOR_SECTIONS = ("data", "evaluator")
 # The sections that shape the modules and the data: every stage of a run agrees on those it uses.
 MODEL_SECTIONS = ("data", "vq", "transformer", "text")
 EVALUATOR_FORMAT = "tcat2m-evaluator/1"
@@ -73,15 +75,16 @@ def run_config_dict(config: Config) -> dict[str, Any]:
 
 
 def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
-                          may_differ: Sequence[str] = (), defaults: dict[str, Any] | None = None
-                          ) -> None:
+                          may_differ: Sequence[str] = (), defaults: dict[str, Any] | None = None,
+                          sections: Sequence[str] | None = None) -> None:
     """Write `workdir/config.json`, or check that an existing one matches `config_dict`.
 
     `may_differ` lists dotted fields (e.g. `"vq_train.num_steps"`) that a resumed run may change;
     the file is then updated to the new values. Any other difference raises `ValueError` naming
     the fields, so a run is never silently resumed under another configuration. `defaults`
     (e.g. `Config().to_dict()`): a field the saved file lacks counts as its default there (a
-    file written before the field existed); the file is then rewritten with it.
+    file written before the field existed); the file is then rewritten with it. `sections`:
+    only these top-level sections are compared (the file still records the whole config).
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -93,7 +96,9 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e}); remove it or use another --workdir")\
                 from None
-        diffs = config_differences(old, new, ignore=may_differ, defaults=defaults)
+        compared = (old, new) if sections is None else (_sections(old, sections),
+                                                        _sections(new, sections))
+        diffs = config_differences(*compared, ignore=may_differ, defaults=defaults)
         if diffs:
             raise ValueError(
                 f"{path}: the run in {workdir} was started with a different config "

@@ -7,7 +7,8 @@ steps) and the start steps, these functions return one loss value per start step
 Semantics follow the official TCA-T2M PyTorch code (`models/vq/tcc/losses.py`, as described in
 `shared/golden/README.md`, section "TCC"), itself a port of google-research TCC:
 label smoothing as `F.cross_entropy(label_smoothing=...)` (target = onehot * (1 - s) + s / N),
-variance terms written on `log(var + 1e-8)`, Huber as `F.huber_loss(delta)`.
+variance terms written on `log(var + 1e-8)` (1e-8: `variance_eps`'s default), Huber as
+`F.huber_loss(delta)`.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from jaxtyping import Array, Bool, Float, Int
 
 from tcat2m_jax.tcc_params import LossType
 
-# Added to the variance before its log / reciprocal, as in the official code.
+# Added to the variance before its log / reciprocal, as in the official code (the default of
+# `variance_eps`).
 VAR_EPS = 1e-8
 
 
@@ -38,6 +40,7 @@ def step_terms(
     variance_lambda: float,
     huber_delta: float,
     normalize_indices: bool,
+    variance_eps: float = VAR_EPS,
     label_dtype: jnp.dtype | None = None,
 ) -> Float[Array, " R"]:
     """Loss of each start step `starts[r]` from its cycle-back logits over the start sequence.
@@ -49,7 +52,9 @@ def step_terms(
     `steps / seq_lens`). Targets and indices are formed in
     `label_dtype` (default: the logits' dtype) and then promoted: the official code forms them
     in float32 even for float64 inputs, so `label_dtype=jnp.float32` reproduces its float64
-    numbers (golden README, "float64 behaviour").
+    numbers (golden README, "float64 behaviour"). The "_var" losses divide by the soft
+    neighbour's variance plus `variance_eps` (the official 1e-8: a neighbour peaked on the
+    wrong step costs up to 1e8 x its squared residual).
     """
     n = logits.shape[-1]
     dtype = logits.dtype if label_dtype is None else label_dtype
@@ -79,6 +84,6 @@ def step_terms(
     if loss_type == "regression_huber":
         return huber(resid, huber_delta)
     var = jnp.sum(beta * jnp.square(steps[None, :] - pred[:, None]), axis=-1)
-    log_var = jnp.log(var + VAR_EPS)
+    log_var = jnp.log(var + variance_eps)
     base = resid * resid if loss_type == "regression_mse_var" else huber(resid, huber_delta)
     return jnp.exp(-log_var) * base + variance_lambda * log_var

@@ -33,6 +33,7 @@ from tcat2m_jax.data.offline_vectors import caption_words, make_vectorizer, word
 from tcat2m_jax.data.word_vectors import WordVectorizer
 from tcat2m_jax.eval.run_eval import to_evaluator_space
 from tcat2m_jax.io.run_dir import (
+    EVALUATOR_SECTIONS,
     check_or_write_config,
     config_defaults,
     export_evaluator,
@@ -157,7 +158,7 @@ def _train_locked(config: Config, data_dir: Path, workdir: Path, progress: bool
     train, val = _load_splits(config, data_dir)
     root = workdir / "evaluator"
     check_or_write_config(root, config.to_dict(), may_differ=RESUMABLE,
-                          defaults=config_defaults())
+                          defaults=config_defaults(), sections=EVALUATOR_SECTIONS)
     spec = word_vectors_spec(config)
     vectorizer = make_vectorizer(spec, dataset_words(train, *([val] if val else [])))
     mean, std = evaluator_stats(train)

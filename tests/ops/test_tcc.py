@@ -349,3 +349,31 @@ def test_one_parameter_object_for_both_losses_and_the_config():
         tcc.alignment_loss(embs, cycles, temprature=0.2)
     with pytest.raises(ValueError, match="params: expected a TCCLoss, got dict"):
         tcc.cycle_loss(embs[0], embs[1], {"temperature": 0.2})
+
+
+# ----------------------------------------------------------------------------- variance eps
+
+def test_variance_eps_bounds_a_peaked_wrong_neighbour():
+    """The "_var" losses divide by the soft neighbour's variance plus `variance_eps`: a
+    neighbour peaked (logits x 1000) on the wrong step costs ~resid^2 / 1e-8 at the official
+    1e-8 (what sent the CPU quality config's tokenizer to NaN, docs/quality.md), resid^2 / eps
+    with a larger eps; and the gradient that widens the neighbour stays (no clamp)."""
+    from tcat2m_jax.ops.tcc_terms import step_terms
+
+    kw = dict(loss_type="regression_mse_var", label_smoothing=0.0, variance_lambda=1e-3,
+              huber_delta=0.1, normalize_indices=True, mask=None)
+    starts = jnp.array([0])
+    peaked = 1000.0 * jax.nn.one_hot(jnp.array([[3]]), 4)[0]   # all mass on step 3, start 0
+    resid2 = (3 / 4) ** 2
+    official = float(step_terms(peaked, starts, **kw)[0])
+    bounded = float(step_terms(peaked, starts, **kw, variance_eps=1e-3)[0])
+    assert official > 1e7
+    assert bounded == pytest.approx(resid2 / 1e-3 + 1e-3 * np.log(1e-3), rel=1e-4)
+    with jax.enable_x64(True):   # the widening gradient: d loss / d logits is nonzero
+        logits = jnp.asarray(5.0 * jax.nn.one_hot(jnp.array([[3]]), 4)[0], jnp.float64)
+        g = jax.grad(lambda x: step_terms(x, starts, **kw, variance_eps=1e-3).sum())(logits)
+        assert float(jnp.abs(g).max()) > 1e-3
+        check_grads(lambda x: step_terms(x, starts, **kw, variance_eps=1e-3).sum(), (logits,),
+                    order=2, modes=("rev",), eps=1e-4)
+    with pytest.raises(ValueError, match="variance_eps: expected > 0"):
+        tcc.TCCLoss(variance_eps=0.0)
