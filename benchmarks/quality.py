@@ -289,7 +289,8 @@ def config_quality(args: argparse.Namespace) -> None:
                                       mm_num_texts=0)
     t0 = time.perf_counter()
     test = evaluate_run(pipe, data, evaluator_run=evaluator, eval_config=eval_config,
-                        seed=args.eval_seed, shuffled_baseline=True, progress=not smoke)
+                        seed=args.eval_seed, shuffled_baseline=True, progress=not smoke,
+                        true_base=True)
     timings = {**times.seconds, "eval_s": time.perf_counter() - t0}
     curve = tokenizer_curve(pipe.config, run, data, evaluator,
                             dataclasses.replace(eval_config, repeats=1))
@@ -315,6 +316,9 @@ def config_quality(args: argparse.Namespace) -> None:
            "evaluator": evaluator.identity, "test": _summary_row(test),
            "shuffled_prompts": {k: test["shuffled_prompts"][k]
                                 for k in ("top1", "top3", "matching_score")},
+           "true_base": {k: test["true_base"][k] for k in ("top1", "top3", "fid",
+                                                            "matching_score",
+                                                            "foot_skating_ratio")},
            "sampling_sweep_val": sweep, "tokenizer_curve_val": curve,
            "best": {s: json.loads((run / s / "best" / "best.json").read_text())
                     for s in ("mask", "res") if (run / s / "best" / "best.json").is_file()}}

@@ -270,6 +270,32 @@ class Pipeline:
         codes = np.where(np.arange(self.n_max)[None, :, None] < tokens[:, None, None], codes, -1)
         return codes, self._decode(codes)
 
+    def residuals_from_base(self, cond: np.ndarray, features: np.ndarray, frames: np.ndarray,
+                            *, key: jax.Array, settings: GenerationConfig | None = None
+                            ) -> tuple[np.ndarray, np.ndarray]:
+        """The residual transformer alone: the base layer of `features` [B, T, F] (de-normalised,
+        T a multiple of 4, valid up to `frames` [B]) as the tokenizer codes it, residual layers
+        1..Q-1 generated from text features `cond` [B, E], decoded. Returns (codes [B, T/4, Q]
+        with -1 past each length, features [B, T, F]): generation with the masked
+        transformer's part replaced by the ground truth's tokens, which isolates it."""
+        g = self.config.generation if settings is None else settings
+        feats = np.asarray(features, np.float32)
+        if feats.ndim != 3 or feats.shape[1] % self.unit:
+            raise ValueError(f"features: expected [B, T, F] with T a multiple of {self.unit}, "
+                             f"got {feats.shape}")
+        tokens = np.asarray(frames, np.int32) // self.unit
+        norm = (feats - self.mean) / self.std
+        base = np.asarray(_tokenize(self._vq, self.codebook, jnp.asarray(norm)))[..., 0]
+        n = base.shape[1]
+        valid = np.arange(n)[None, :] < tokens[:, None]
+        base = np.where(valid, base, -1)
+        codes = np.asarray(_residuals(self._res, key, jnp.asarray(cond), jnp.asarray(base),
+                                      jnp.asarray(tokens), generation=g,
+                                      num_quantizers=self.num_quantizers,
+                                      num_codes=self.num_codes))
+        codes = np.where(valid[..., None], codes, -1)
+        return codes, self._decode(codes)
+
     def edit(self, features: np.ndarray, text: str, *, start: int, end: int,
              seed: int = 0, **settings) -> Motions:
         """Regenerate frames [start, end) of `features` ([T, F], de-normalised) from `text`.

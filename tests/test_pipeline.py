@@ -29,6 +29,24 @@ def source(pipe):
     return np.concatenate([features, features[::-1]])[:300]  # 300 frames, > max_motion_length
 
 
+def test_residuals_from_base_keep_the_given_base_layer(pipe, source):
+    """The residual transformer alone on a motion's own base layer: layer 0 of the result is
+    the tokenizer's code of the motion (what generating it from its text keeps), past each
+    length every layer is -1, and the decoded features have the motion's shape."""
+    import jax
+
+    feats = np.stack([source[:96], source[100:196]])                  # [2, 96, F]
+    frames = np.array([96, 60])
+    cond = pipe.encode_text(["a person walks forward", "a person jumps"])
+    codes, out = pipe.residuals_from_base(cond, feats, frames, key=jax.random.key(0))
+    assert codes.shape == (2, 24, pipe.num_quantizers) and out.shape == feats.shape
+    own, _ = pipe.residuals_from_base(cond[:1], feats[:1], frames[:1], key=jax.random.key(1))
+    np.testing.assert_array_equal(codes[0, :, 0], own[0, :, 0])      # the base is the input's
+    assert (codes[1, 15:] == -1).all() and (codes[1, :15] >= 0).all()
+    with pytest.raises(ValueError, match="T a multiple of 4"):
+        pipe.residuals_from_base(cond, feats[:, :95], frames, key=jax.random.key(0))
+
+
 @pytest.mark.parametrize("frames, start, end", [(300, 20, 60), (300, 250, 300), (83, 40, 83)])
 def test_edit_returns_every_frame_of_the_motion(pipe, source, frames, start, end):
     features = source[:frames]

@@ -458,6 +458,22 @@ def _pipeline_generator(pipe, *, shuffle: bool = False) -> RawGenerateFn:
     return generate
 
 
+def _true_base_generator(pipe) -> RawGenerateFn:
+    """Residual layers generated on the ground truth's base-layer tokens (`residuals_from_base`):
+    what generation reaches when the masked transformer's tokens are the true ones."""
+    cond_cache: dict[tuple[str, ...], np.ndarray] = {}
+
+    def generate(key, batch):
+        captions = tuple(batch["caption"])
+        if captions not in cond_cache:
+            cond_cache[captions] = pipe.encode_text(list(captions))
+        _, feats = pipe.residuals_from_base(cond_cache[captions], batch["raw"],
+                                            batch["lengths"], key=key)
+        return feats, batch["lengths"]
+
+    return generate
+
+
 def _tokenizer_reconstructor(pipe) -> Callable[[np.ndarray], np.ndarray]:
     """Raw features -> the tokenizer's reconstruction (nearest codes, no dropout), raw."""
     model = pipe.vq_model
@@ -477,7 +493,7 @@ def evaluate_run(pipe, data_dir: str | Path, *,
                  word_vectorizer: WordVectorizer | None = None, eval_config: EvalConfig,
                  split: str = "test", seed: int = 0, evaluator_run=None,
                  shuffled_baseline: bool = False, progress: bool = False,
-                 motion_checks: bool = True) -> dict[str, Any]:
+                 motion_checks: bool = True, true_base: bool = False) -> dict[str, Any]:
     """Evaluate the trained run `pipe` (a `Pipeline`, `tcat2m_jax.load(run_dir)`) on `split`
     of the dataset in `data_dir`: its generator, and its tokenizer's reconstruction.
 
@@ -491,7 +507,9 @@ def evaluate_run(pipe, data_dir: str | Path, *,
     "num_samples", "seed", "eval_config", "evaluator"} (+ "shuffled_prompts" on request; see
     `evaluate_generator`), and "motion_checks" (gait of walks and runs, apex of jumps, against
     the bands of the train split's ground truth) when `motion_checks` and the dataset has a
-    train split."""
+    train split. `true_base`: also "true_base", the generation metrics (and its gait and jump
+    checks under "motion_checks") of residual layers generated on the ground truth's base-layer
+    tokens: the masked transformer isolated (`Pipeline.residuals_from_base`)."""
     from tcat2m_jax.data.dataset import MotionDataset
 
     data_dir = Path(data_dir)
@@ -527,6 +545,13 @@ def evaluate_run(pipe, data_dir: str | Path, *,
             _pipeline_generator(pipe, shuffle=True), dataset, evaluator,
             key=jax.random.fold_in(key, 0), progress=progress, label="shuffled", **common
         )["generation"]
+    if true_base:
+        tb = evaluate_generator(_true_base_generator(pipe), dataset, evaluator,
+                                key=jax.random.fold_in(key, 0), progress=progress,
+                                label="true base", check_references=references, **common)
+        out["true_base"] = tb["generation"]
+        if "motion_checks" in tb:
+            out["motion_checks"]["true_base"] = tb["motion_checks"]["generated"]
     rec_checks = None
     if references is not None:
         rec_checks = MotionChecks(references, fps=dataset.config.fps, feet=FEET[joints_num])
@@ -605,7 +630,7 @@ def format_report(result: Mapping[str, Any]) -> str:
                      f"(weights {ev.get('weights_sha256', '?')})")
         if ev.get("note"):
             lines.append(f"  {ev['note']}")
-    for section in ("generation", "ground_truth", "shuffled_prompts"):
+    for section in ("generation", "ground_truth", "shuffled_prompts", "true_base"):
         if section not in result:
             continue
         lines.append(f"{section}:")
@@ -635,6 +660,7 @@ def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[s
     tokenizer's reconstructions (when measured) and of the ground truth (`evaluate_run`'s
     "motion_checks")."""
     gen, gt, rec = checks["generated"], checks["ground_truth"], checks.get("reconstruction")
+    true_base = checks.get("true_base")
     lines = []
     for category in sorted(set(gen) | set(gt)):
         what = ("root apex >= 0.8 x the ground truth's mean apex" if category == "jump" else
@@ -643,6 +669,8 @@ def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[s
         def rate(entry):
             return "n/a" if entry is None else f"{entry['pass_rate']:.3f} of {entry['samples']}"
         recon = "" if rec is None else f", reconstruction {rate(rec.get(category))}"
+        if true_base is not None:
+            recon += f", true base layer {rate(true_base.get(category))}"
         lines.append(f"{prefix}{category}: generated {rate(gen.get(category))}{recon}, "
                      f"ground truth {rate(gt.get(category))} ({what})")
     return lines

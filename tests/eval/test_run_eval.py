@@ -135,7 +135,8 @@ def setup(tiny_run, tmp_path_factory):
 def result(setup):
     s = setup
     return run_eval.evaluate_run(s["pipe"], s["data"], evaluator=s["evaluator_path"],
-                                 word_vectorizer=s["vectorizer"], eval_config=s["cfg"], seed=0)
+                                 word_vectorizer=s["vectorizer"], eval_config=s["cfg"], seed=0,
+                                 true_base=True)
 
 
 def test_exported_evaluator_imports_back_exactly(setup):
@@ -154,7 +155,9 @@ def test_structure_and_finite(result):
     assert result["ground_truth"]["fid_halves"]["mean"] > 0  # the noise floor of FID
     # The gait / jump checks of the generated motions and of the ground truth, by category.
     checks = result["motion_checks"]
-    assert set(checks) == {"generated", "ground_truth", "reconstruction"}
+    assert set(checks) == {"generated", "ground_truth", "reconstruction", "true_base"}
+    # The masked transformer isolated: residual layers on the ground truth's base layer.
+    assert set(result["true_base"]) == GEN_METRICS
     for side in checks.values():
         for category, entry in side.items():
             assert category in ("walk", "run", "jump")
