@@ -14,7 +14,6 @@ from tcat2m_jax.config import (
     Config,
     DataConfig,
     EvaluatorConfig,
-    TCCConfig,
     TransformerConfig,
     TransformerTrainConfig,
     VQConfig,
@@ -26,14 +25,14 @@ def get_config() -> Config:
     return Config(
         name="small",
         data=DataConfig(num_categories=12),
-        # The TCC regression's variance plus 1e-3 instead of the official 1e-8: with 1e-8 the
-        # soft neighbours peaked at this learning rate, 1 / variance reached 1e8 and the
-        # tokenizer's loss went to NaN at step 3074 (docs/quality.md). 1e-3: the variance of a
-        # standard deviation of half a latent step of a 64-frame window (1/32 of the indices).
-        tcc=TCCConfig(variance_eps=1e-3),
         vq=VQConfig(width=128, code_dim=128, depth=2, num_codes=128, num_quantizers=4,
                     kcb_layers=1, kcb_heads=4, kcb_ff_dim=256),
-        vq_train=VQTrainConfig(batch_size=32, num_steps=8_000, warmup_steps=200,
+        # No TCC loss: at this learning rate the TCC regression destabilised the tokenizer in
+        # three runs (loss NaN at step 3074 with the official variance + 1e-8; at 610 with the
+        # variance clamped to >= 1e-3; at 1950 with variance + 1e-3: the encoder's latents grow
+        # to sharpen the soft neighbours and the commitment loss explodes), and at small sizes
+        # TCC cost reconstruction and generation FID (docs/quality.md, the TCC experiment).
+        vq_train=VQTrainConfig(batch_size=32, num_steps=8_000, warmup_steps=200, tcc_weight=0.0,
                                lr_milestones=(4_000,), learning_rate=1e-3, log_every=50,
                                checkpoint_every=1000, eval_every=500, eval_windows=128,
                                keep_checkpoints=8),
