@@ -302,13 +302,16 @@ def config_quality(args: argparse.Namespace) -> None:
         for changes in (SAMPLING_GRID[:2] if smoke else SAMPLING_GRID):
             pipe.config = base.replace(generation=changes) if changes else base
             r = evaluate_run(pipe, data, evaluator_run=evaluator, eval_config=val_config,
-                             split="val", seed=args.eval_seed, motion_checks=False)
+                             split="val", seed=args.eval_seed)
+            checks = {c: v["pass_rate"] for c, v in
+                      (r.get("motion_checks") or {}).get("generated", {}).items()}
             sweep.append({"generation": changes, "top3": r["generation"]["top3"],
                           "fid": r["generation"]["fid"],
-                          "matching_score": r["generation"]["matching_score"]})
+                          "matching_score": r["generation"]["matching_score"],
+                          "checks": checks})
             print(f"[quality] val sampling {changes or 'config'}: top3 "
-                  f"{r['generation']['top3']['mean']:.3f} FID {r['generation']['fid']['mean']:.3f}",
-                  file=sys.stderr)
+                  f"{r['generation']['top3']['mean']:.3f} FID {r['generation']['fid']['mean']:.3f}"
+                  f" checks {checks}", file=sys.stderr)
         pipe.config = base
     doc = {"case": "config_quality", "config": cfg.name, "data": str(data),
            "clips_per_category": clips, "data_seed": args.data_seed, "eval_seed": args.eval_seed,
