@@ -27,13 +27,13 @@ def get_config() -> Config:
         data=DataConfig(num_categories=12),
         vq=VQConfig(width=128, code_dim=128, depth=2, num_codes=128, num_quantizers=4,
                     kcb_layers=1, kcb_heads=4, kcb_ff_dim=256),
-        # No TCC loss: at this learning rate the TCC regression destabilised the tokenizer in
-        # three runs (loss NaN at step 3074 with the official variance + 1e-8; at 610 with the
-        # variance clamped to >= 1e-3; at 1950 with variance + 1e-3: the encoder's latents grow
-        # to sharpen the soft neighbours and the commitment loss explodes), and at small sizes
-        # TCC cost reconstruction and generation FID (docs/quality.md, the TCC experiment).
+        # lr 3e-4 and no TCC loss: at lr 1e-3 the tokenizer's encoder output blew up (the
+        # commitment loss to 1e13, then NaN) in every run, at step 3074 and 1950 with TCC (the
+        # TCC regression exploded first), at 610 with its variance clamped, at 1322 without
+        # TCC (docs/quality.md). TCC stays off here: at small sizes it cost reconstruction and
+        # generation FID in the TCC experiment, and it is untested at this learning rate.
         vq_train=VQTrainConfig(batch_size=32, num_steps=8_000, warmup_steps=200, tcc_weight=0.0,
-                               lr_milestones=(4_000,), learning_rate=1e-3, log_every=50,
+                               lr_milestones=(6_000,), learning_rate=3e-4, log_every=50,
                                checkpoint_every=1000, eval_every=500, eval_windows=128,
                                keep_checkpoints=8),
         transformer=TransformerConfig(latent_dim=128, num_layers=3, num_heads=4, ff_dim=256,
