@@ -324,9 +324,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     config = _apply_sets(args, load_config(args.config)) if args.set else args.config
     summary = run_demo(args.out, config=config, clips_per_category=args.clips_per_category,
-                       seed=args.seed, steps=args.steps)
+                       seed=args.seed, steps=args.steps,
+                       shipped=None if args.shipped == "none" else args.shipped)
     _print_json({"out": summary["out"], "samples": summary["samples"],
-                 "quality": summary.get("quality"), "timings": summary["timings"]})
+                 "samples_small": summary.get("samples_small"),
+                 "quality": summary.get("quality"),
+                 "quality_shipped": summary.get("quality_shipped"),
+                 "timings": summary["timings"]})
     return 0
 
 
@@ -659,6 +663,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training steps of every stage (learning-rate milestones scaled "
                         "with them)")
     p.add_argument("--seed", type=int, default=0, help="seed of the data and the samples")
+    p.add_argument("--shipped", default="small-synth",
+                   help="also generate with this model shipped in the package (its SHA-256 "
+                        "checked), into OUT/samples_small; 'none': only the demo's own model")
     _add_set_flag(p)
     p.set_defaults(func=cmd_demo)
 

@@ -8,7 +8,11 @@ holds it:
                    length estimator, trained `DEMO_STEPS` steps each (the tiny config's own 300
                    stop far from convergence) with the offline MiniLM text encoder;
 3. `DIR/samples/`  motions generated for a few prompts: features and joints (.npy), a GIF
-                   animation and a BVH file each, plus `index.json`;
+                   animation and a BVH file each, plus `index.json`; and `DIR/samples_small/`
+                   the same prompts from the model that ships with the package
+                   (`io.shipped`, "small-synth": `configs/small.py` trained by
+                   `benchmarks/quality.py --config small`, its SHA-256 checked when loaded),
+                   when the package has it;
 4. `DIR/run/evaluator/`  a text-motion evaluator trained on the same synthetic data
                    (`tcat2m train-evaluator`; kept, so a second demo reuses it), and with it
                    the demo model's quality on the synthetic test split (`quality` in
@@ -16,7 +20,8 @@ holds it:
                    motions against the ground truth's and against motions generated from
                    shuffled prompts; FID against the tokenizer's reconstruction (the model's
                    ceiling) and the noise floor (two halves of the ground truth); the gait and
-                   jump checks (`eval.gait`) of the generated walks, runs and jumps.
+                   jump checks (`eval.gait`) of the generated walks, runs and jumps; the
+                   same for the shipped model (`quality_shipped`).
 
 The test split has 3 clips per action at the default size (36 clips): R-precision ranks among
 32 candidates, as the protocol does, but the numbers say how well the demo model follows its
@@ -47,10 +52,13 @@ DEMO_STEPS = 3000
 DEMO_CLIPS_PER_CATEGORY = 30
 
 
+SHIPPED_MODEL = "small-synth"
+
+
 def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
              clips_per_category: int = DEMO_CLIPS_PER_CATEGORY, seed: int = 0,
              prompts: tuple[str, ...] = DEMO_PROMPTS, steps: int | None = DEMO_STEPS,
-             log=print) -> dict[str, Any]:
+             shipped: str | None = SHIPPED_MODEL, log=print) -> dict[str, Any]:
     from tcat2m_jax.config import Config, load_config
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.pipeline import load
@@ -92,16 +100,44 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
     t0 = time.perf_counter()
     log(f"[demo] 4/5 rendering to {samples_dir}")
     summary["samples"] = motions.save(samples_dir, overwrite=True)  # the demo's own folder
+    log(f"[demo]   {samples_dir}: made by the model trained above ({cfg.name} config)")
+    shipped_pipe = _shipped_pipeline(shipped, log)
+    if shipped_pipe is not None:
+        small_dir = out / "samples_small"
+        summary["samples_small"] = shipped_pipe.generate(list(prompts), seed=seed).save(
+            small_dir, overwrite=True)
+        log(f"[demo]   {small_dir}: made by the shipped model {shipped!r} "
+            f"({shipped_pipe.config.name} config, trained by benchmarks/quality.py --config "
+            f"{shipped_pipe.config.name})")
     timings["render_s"] = time.perf_counter() - t0
     summary["timings"] = timings
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
     t0 = time.perf_counter()
     log("[demo] 5/5 measuring quality with a self-trained evaluator")
     summary["quality"] = demo_quality(cfg, data_dir, run_dir, pipe, seed=seed, log=log)
+    if shipped_pipe is not None:
+        log(f"[demo] the shipped model {shipped!r} on the same split, with the same evaluator:")
+        summary["quality_shipped"] = demo_quality(cfg, data_dir, run_dir, shipped_pipe,
+                                                  seed=seed, log=log)
     timings["quality_s"] = time.perf_counter() - t0
     (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
     log(f"[demo] done: open {samples_dir}/*.gif")
     return summary
+
+
+def _shipped_pipeline(name: str | None, log):
+    """The shipped model `name` loaded (its tar verified), or None when not asked for or the
+    package has none by that name."""
+    if name is None:
+        return None
+    from tcat2m_jax.io.shipped import shipped_models, shipped_run
+    from tcat2m_jax.pipeline import load
+
+    if name not in shipped_models():
+        log(f"[demo]   no shipped model {name!r} in this package: samples from the demo's own "
+            "model only")
+        return None
+    return load(shipped_run(name))
 
 
 QUALITY_REPEATS = 5
