@@ -17,7 +17,8 @@ from pathlib import Path
 
 from tcat2m_jax.train.logging import read_jsonl
 
-STAGES = ("vq", "mask", "res", "length", "evaluator")
+# A stage's log: W/<stage>/metrics.jsonl; the evaluator trains in two phases, each its own log.
+STAGES = ("vq", "mask", "res", "length", "evaluator/movement", "evaluator/match")
 # Training scalars drawn beside the validation ones (the rest of train/* is diagnostics).
 TRAIN_KEYS = ("train/loss", "train/recon", "train/tcc", "train/acc")
 PANEL_W, PANEL_H, COLUMNS = 420, 260, 3
@@ -127,8 +128,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None) -> list[Pat
         raise ValueError(f"--out {out}: a symbolic link; give a real folder")
     written = []
     for stage, path in logs:
-        png = plot_stage(path, out / f"{stage}.png", title=f"{run_dir.name}: {stage} "
-                                                           f"({path})")
+        png = plot_stage(path, out / f"{stage.replace('/', '_')}.png",
+                         title=f"{run_dir.name}: {stage} ({path})")
         if png is not None:
             written.append(png)
     return written

@@ -41,3 +41,15 @@ def test_plot_draws_every_trained_stage_of_the_shared_run(tiny_run, tmp_path, ca
 def test_plot_names_a_folder_without_logs(tmp_path, capsys):
     assert cli.main(["plot", str(tmp_path)]) != 0
     assert "no training log" in capsys.readouterr().err
+
+
+def test_an_evaluator_run_is_drawn_phase_by_phase(tmp_path):
+    """`tcat2m train-evaluator`'s two phases log to W/evaluator/movement and /match."""
+    from tcat2m_jax.train.curves import plot_run
+
+    for phase, key in (("movement", "train/loss"), ("match", "val/top3")):
+        log = tmp_path / "evaluator" / phase / "metrics.jsonl"
+        log.parent.mkdir(parents=True)
+        log.write_text("".join(json.dumps({"step": s, key: 1.0 / s}) + "\n" for s in (1, 2, 3)))
+    written = plot_run(tmp_path, tmp_path / "plots")
+    assert [p.name for p in written] == ["evaluator_movement.png", "evaluator_match.png"]
