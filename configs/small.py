@@ -14,6 +14,7 @@ from tcat2m_jax.config import (
     Config,
     DataConfig,
     EvaluatorConfig,
+    GenerationConfig,
     TransformerConfig,
     TransformerTrainConfig,
     VQConfig,
@@ -42,6 +43,10 @@ def get_config() -> Config:
                                                  warmup_steps=200, lr_milestones=(4_000,),
                                                  learning_rate=1e-3, log_every=50,
                                                  checkpoint_every=1000, eval_every=1000),
+        # Guidance 2 instead of 4: chosen on the val split (benchmarks/quality.py
+        # --sweep-sampling): FID 0.034 against 0.238, walks passing the gait check 0.47 against
+        # 0.41, top-3 the same (docs/quality.md).
+        generation=GenerationConfig(cond_scale=2.0),
         evaluator=EvaluatorConfig(dim_text_hidden=256, dim_motion_hidden=256,
                                   dim_movement_enc_hidden=256, dim_movement_latent=256,
                                   dim_coemb_hidden=256, movement_steps=1500, num_steps=3000,
