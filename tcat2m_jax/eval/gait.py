@@ -189,7 +189,9 @@ class MotionChecks:
         ref = self.references["gait"].get(category)
         if ref is not None:
             m = gait_measures(joints, fps=self.fps, feet=self.feet)
-            self.gait.setdefault(category, []).append({**m._asdict(), **gait_passes(m, ref)})
+            # Measures and criteria apart: two criteria share their measure's name.
+            self.gait.setdefault(category, []).append({"measures": m._asdict(),
+                                                       "passes": gait_passes(m, ref)})
         elif category in JUMP_CATEGORIES and self.references["jump_apex"]:
             self.jumps.append(jump_apex(joints))
 
@@ -201,9 +203,9 @@ class MotionChecks:
             keys = ("alternates", "lifts_feet", "stride_hz", "stride_m")
             out[category] = {
                 "samples": len(rows),
-                "pass_rate": float(np.mean([r["pass"] for r in rows])),
-                **{f"{k}_rate": float(np.mean([r[k] for r in rows])) for k in keys},
-                **{f"{k}_mean": float(np.mean([r[k] for r in rows]))
+                "pass_rate": float(np.mean([r["passes"]["pass"] for r in rows])),
+                **{f"{k}_rate": float(np.mean([r["passes"][k] for r in rows])) for k in keys},
+                **{f"{k}_mean": float(np.mean([r["measures"][k] for r in rows]))
                    for k in GaitMeasures._fields},
             }
         if self.jumps:

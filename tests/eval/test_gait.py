@@ -46,6 +46,10 @@ def test_ground_truth_walks_runs_and_jumps_pass(data):
     # by design (about 3/4 of the ground-truth jumps pass), but most clear it.
     assert summary["jump"]["pass_rate"] >= 0.5
     assert "squat" not in summary  # not a checked category
+    # The measure means are the measures' (a stride frequency in Hz, not a pass rate).
+    walks = [j for c, j in clips if c == "walk"]
+    hz = np.mean([gait.gait_measures(j, fps=20.0).stride_hz for j in walks])
+    assert summary["walk"]["stride_hz_mean"] == pytest.approx(hz)
 
 
 def _frozen_legs(joints):
