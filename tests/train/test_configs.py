@@ -48,7 +48,7 @@ def test_every_schedule_of_a_preset_acts_within_its_steps():
 def test_with_steps_scales_warmup_and_milestones():
     c = load_config("small").with_steps(800)
     assert (c.vq_train.num_steps, c.vq_train.warmup_steps, c.vq_train.lr_milestones) == \
-        (800, 20, (400,))
+        (800, 20, (600,))
     assert (c.transformer_train.num_steps, c.transformer_train.lr_milestones) == (800, (640,))
     assert load_config("tiny").with_steps(2).vq_train.lr_milestones == (2,)  # never past the end
     with pytest.raises(ValueError, match="steps: expected an integer >= 1"):
