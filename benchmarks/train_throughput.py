@@ -38,7 +38,7 @@ TEXT_DIM = 384  # the offline MiniLM encoder's pooled feature
 def _smoke_config() -> Config:
     return load_config("tiny").replace(
         data={"window_size": 16, "max_motion_length": 48},
-        vq={"width": 32, "code_dim": 32, "num_codes": 32, "num_quantizers": 2, "depth": 1,
+        vq={"width": 32, "code_dim": 32, "num_codes": 32, "num_quantizers": 3, "depth": 1,
             "use_kcb": False},
         vq_train={"batch_size": 4}, transformer_train={"batch_size": 4},
         transformer={"num_layers": 1, "latent_dim": 32, "ff_dim": 64})
