@@ -287,6 +287,16 @@ def motion_check_references(dataset, *, joints_num: int) -> dict:
     return category_references(motions, fps=dataset.config.fps, feet=FEET[joints_num])
 
 
+def _train_references(data_dir: Path, config: Config) -> dict | None:
+    """`motion_check_references` of the train split of `data_dir`, or None without one."""
+    from tcat2m_jax.data.dataset import MotionDataset
+
+    if not (data_dir / "train.txt").is_file():
+        return None
+    return motion_check_references(MotionDataset.load(data_dir, config.data, "train"),
+                                   joints_num=config.data.joints_num)
+
+
 def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvaluator, *,
                        word_vectorizer: WordVectorizer, mean, std, key: jax.Array,
                        eval_config: EvalConfig, joints_num: int, progress: bool = False,
@@ -421,12 +431,9 @@ def evaluate_tokenizer(vq_model, codebook, config: Config, data_dir: str | Path,
     dataset = MotionDataset.load(data_dir, config.data, split)
     evaluator, mean, std, vectorizer, _ = _self_trained(evaluator_run, dataset,
                                                         config.data.feature_dim)
-    checks = None
-    if motion_checks and (data_dir / "train.txt").is_file():
-        references = motion_check_references(MotionDataset.load(data_dir, config.data, "train"),
-                                             joints_num=config.data.joints_num)
-        checks = MotionChecks(references, fps=dataset.config.fps,
-                              feet=FEET[config.data.joints_num])
+    references = _train_references(data_dir, config) if motion_checks else None
+    checks = None if references is None else MotionChecks(
+        references, fps=dataset.config.fps, feet=FEET[config.data.joints_num])
     reconstruct = _tokenizer_reconstructor(SimpleNamespace(vq_model=vq_model, codebook=codebook))
     key = jax.random.fold_in(jax.random.key(seed), 1)
     out = reconstruction_metrics(reconstruct, dataset, evaluator, word_vectorizer=vectorizer,
@@ -439,8 +446,12 @@ def evaluate_tokenizer(vq_model, codebook, config: Config, data_dir: str | Path,
 # a trained run
 
 
-def _pipeline_generator(pipe, *, shuffle: bool = False) -> RawGenerateFn:
-    """Generates each batch from its captions (`shuffle`: rotated by one within the batch)."""
+def _pipeline_generator(pipe, *, shuffle: bool = False, true_base: bool = False
+                        ) -> RawGenerateFn:
+    """Generates each batch from its captions (`shuffle`: rotated by one within the batch).
+    `true_base`: only the residual layers, on the ground truth's base-layer tokens
+    (`Pipeline.residuals_from_base`): what generation reaches when the masked transformer's
+    tokens are the true ones."""
     cond_cache: dict[tuple[str, ...], np.ndarray] = {}
 
     def generate(key, batch):
@@ -449,26 +460,14 @@ def _pipeline_generator(pipe, *, shuffle: bool = False) -> RawGenerateFn:
             captions = captions[1:] + captions[:1]
         if captions not in cond_cache:
             cond_cache[captions] = pipe.encode_text(list(captions))
-        # bucket=False: every batch at the full 49 tokens, one compiled program for the split
-        # (bucketing would compile one per bucket and row count).
-        _, feats = pipe.generate_from_features(cond_cache[captions], batch["lengths"],
-                                               key=key, bucket=False)
-        return feats, batch["lengths"]
-
-    return generate
-
-
-def _true_base_generator(pipe) -> RawGenerateFn:
-    """Residual layers generated on the ground truth's base-layer tokens (`residuals_from_base`):
-    what generation reaches when the masked transformer's tokens are the true ones."""
-    cond_cache: dict[tuple[str, ...], np.ndarray] = {}
-
-    def generate(key, batch):
-        captions = tuple(batch["caption"])
-        if captions not in cond_cache:
-            cond_cache[captions] = pipe.encode_text(list(captions))
-        _, feats = pipe.residuals_from_base(cond_cache[captions], batch["raw"],
-                                            batch["lengths"], key=key)
+        if true_base:
+            _, feats = pipe.residuals_from_base(cond_cache[captions], batch["raw"],
+                                                batch["lengths"], key=key)
+        else:
+            # bucket=False: every batch at the full 49 tokens, one compiled program for the
+            # split (bucketing would compile one per bucket and row count).
+            _, feats = pipe.generate_from_features(cond_cache[captions], batch["lengths"],
+                                                   key=key, bucket=False)
         return feats, batch["lengths"]
 
     return generate
@@ -533,10 +532,7 @@ def evaluate_run(pipe, data_dir: str | Path, *,
     key = jax.random.key(seed)
     common = dict(word_vectorizer=word_vectorizer, mean=mean, std=std, eval_config=eval_config,
                   joints_num=joints_num)
-    references = None
-    if motion_checks and (data_dir / "train.txt").is_file():
-        references = motion_check_references(MotionDataset.load(data_dir, config.data, "train"),
-                                             joints_num=joints_num)
+    references = _train_references(data_dir, config) if motion_checks else None
     out = evaluate_generator(_pipeline_generator(pipe), dataset, evaluator,
                              key=jax.random.fold_in(key, 0), progress=progress,
                              check_references=references, **common)
@@ -546,7 +542,7 @@ def evaluate_run(pipe, data_dir: str | Path, *,
             key=jax.random.fold_in(key, 0), progress=progress, label="shuffled", **common
         )["generation"]
     if true_base:
-        tb = evaluate_generator(_true_base_generator(pipe), dataset, evaluator,
+        tb = evaluate_generator(_pipeline_generator(pipe, true_base=True), dataset, evaluator,
                                 key=jax.random.fold_in(key, 0), progress=progress,
                                 label="true base", check_references=references, **common)
         out["true_base"] = tb["generation"]

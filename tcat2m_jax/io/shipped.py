@@ -20,7 +20,6 @@ report (`quality.json`) when given; no checkpoints, caches or evaluator.
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -31,29 +30,18 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from tcat2m_jax.nn.text.base import file_digest
+
 MODELS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models"
 SHIPPED_MANIFEST = MODELS_DIR / "models.json"
 PACKED_STAGES = ("vq", "mask", "res", "length")
-_CHUNK = 1 << 20
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(_CHUNK), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _manifest() -> dict[str, Any]:
-    if not SHIPPED_MANIFEST.is_file():
-        return {}
-    return json.loads(SHIPPED_MANIFEST.read_text())
 
 
 def shipped_models() -> dict[str, dict[str, Any]]:
     """The manifest: model name -> {"file", "sha256", "bytes", "command", "quality", ...}."""
-    return _manifest()
+    if not SHIPPED_MANIFEST.is_file():
+        return {}
+    return json.loads(SHIPPED_MANIFEST.read_text())
 
 
 def _default_cache() -> Path:
@@ -64,7 +52,7 @@ def _default_cache() -> Path:
 def shipped_run(name: str = "small-synth", *, cache_dir: str | Path | None = None) -> Path:
     """The run directory of the shipped model `name`, its tar checked against the manifest's
     SHA-256 and extracted once into `cache_dir`."""
-    models = _manifest()
+    models = shipped_models()
     if name not in models:
         known = ", ".join(sorted(models)) or "none"
         raise KeyError(f"shipped model {name!r}: not in {SHIPPED_MANIFEST} (shipped: {known})")
@@ -72,7 +60,7 @@ def shipped_run(name: str = "small-synth", *, cache_dir: str | Path | None = Non
     tar = MODELS_DIR / entry["file"]
     if not tar.is_file():
         raise FileNotFoundError(f"{tar}: the shipped model {name!r} is missing from the package")
-    digest = file_sha256(tar)
+    digest = file_digest(tar, length=64)
     if digest != entry["sha256"]:
         raise ValueError(f"{tar}: SHA-256 {digest} differs from the manifest's {entry['sha256']} "
                          f"({SHIPPED_MANIFEST}): the file was changed or truncated; reinstall "
@@ -131,7 +119,7 @@ def pack_run(run_dir: str | Path, out: str | Path, *, report: str | Path | None 
         if report is not None:
             add(tf, "quality.json", Path(report).read_bytes())
     tmp.replace(out)
-    return {"file": out.name, "sha256": file_sha256(out), "bytes": out.stat().st_size,
+    return {"file": out.name, "sha256": file_digest(out, length=64), "bytes": out.stat().st_size,
             "files": len(files) + (report is not None)}
 
 
