@@ -209,13 +209,16 @@ def tokenizer_curve(cfg, run: Path, data: Path, evaluator, eval_config) -> list[
     """Every kept tokenizer checkpoint (`W/vq/checkpoints/<step>`) measured on the validation
     split with the evaluator: reconstruction top-1/3, FID, MPJPE root-aligned and global,
     gait and jump checks (the tokenizer's ceiling along its learning curve)."""
-    from tcat2m_jax.eval.run_eval import evaluate_tokenizer
+    from tcat2m_jax.data.dataset import MotionDataset
+    from tcat2m_jax.eval.run_eval import evaluate_tokenizer, motion_check_references
     from tcat2m_jax.nn.model_state import merge_model
     from tcat2m_jax.nn.models import build_tokenizer
     from tcat2m_jax.train.checkpoint import Checkpointer
     from tcat2m_jax.train.vq_step import init_vq_state
 
     model_def, like = init_vq_state(build_tokenizer(cfg), cfg)
+    references = motion_check_references(  # the same bands for every checkpoint
+        MotionDataset.load(data, cfg.data, "train"), joints_num=cfg.data.joints_num)
     rows = []
     with Checkpointer(run / "vq" / "checkpoints", keep=10_000, async_save=False) as ckpt:
         for step in sorted(ckpt.all_steps()):
@@ -224,7 +227,7 @@ def tokenizer_curve(cfg, run: Path, data: Path, evaluator, eval_config) -> list[
             model.eval()
             r = evaluate_tokenizer(model, state.extras["codebooks"].codebook, cfg, data,
                                    evaluator_run=evaluator, eval_config=eval_config,
-                                   split="val")
+                                   split="val", references=references)
             rec, checks = r["reconstruction"], r["motion_checks"] or {}
             rows.append({"step": int(step), **rec,
                          "checks": {c: v["pass_rate"] for c, v in checks.items()}})

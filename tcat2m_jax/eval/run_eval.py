@@ -417,12 +417,15 @@ def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray], np.ndarray], d
 
 def evaluate_tokenizer(vq_model, codebook, config: Config, data_dir: str | Path, *, evaluator_run,
                        eval_config: EvalConfig, split: str = "val", seed: int = 0,
-                       motion_checks: bool = True) -> dict[str, Any]:
+                       motion_checks: bool = True, references: dict | None = None
+                       ) -> dict[str, Any]:
     """The tokenizer alone (`vq_model`, an `RVQVAE` in eval mode, its `codebook [Q, K, D]` and
     the run's `config`) on `split` of `data_dir`, measured with the self-trained
     `evaluator_run`: the reconstruction's metrics (`reconstruction_metrics`) and, with
     `motion_checks`, its gait and jump checks ("motion_checks") against the train split's
-    bands. For a tokenizer's learning curve (one call per checkpoint) and its ceiling."""
+    bands. For a tokenizer's learning curve (one call per checkpoint) and its ceiling.
+    `references`: those bands (`motion_check_references` of the train split), computed from
+    `data_dir` when None; a curve passes them once for all its checkpoints."""
     from types import SimpleNamespace
 
     from tcat2m_jax.data.dataset import MotionDataset
@@ -431,8 +434,9 @@ def evaluate_tokenizer(vq_model, codebook, config: Config, data_dir: str | Path,
     dataset = MotionDataset.load(data_dir, config.data, split)
     evaluator, mean, std, vectorizer, _ = _self_trained(evaluator_run, dataset,
                                                         config.data.feature_dim)
-    references = _train_references(data_dir, config) if motion_checks else None
-    checks = None if references is None else MotionChecks(
+    if motion_checks and references is None:
+        references = _train_references(data_dir, config)
+    checks = None if not motion_checks or references is None else MotionChecks(
         references, fps=dataset.config.fps, feet=FEET[config.data.joints_num])
     reconstruct = _tokenizer_reconstructor(SimpleNamespace(vq_model=vq_model, codebook=codebook))
     key = jax.random.fold_in(jax.random.key(seed), 1)
