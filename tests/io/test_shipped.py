@@ -47,6 +47,9 @@ def test_a_changed_tar_or_an_unknown_name_is_refused(packed, tmp_path):
         shipped.shipped_run("tiny", cache_dir=tmp_path / "cache")
     with pytest.raises(KeyError, match="'nope': not in .*models.json .shipped: tiny"):
         shipped.shipped_run("nope", cache_dir=tmp_path / "cache")
+    tar.unlink()
+    with pytest.raises(FileNotFoundError, match="tiny.tar: the shipped model 'tiny' is missing"):
+        shipped.shipped_run("tiny", cache_dir=tmp_path / "cache")
     with pytest.raises(FileNotFoundError, match="not found; train the 'mask' stage first"):
         (tmp_path / "half" / "vq" / "final").mkdir(parents=True)
         (tmp_path / "half" / "config.json").write_text("{}")
