@@ -19,6 +19,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import jax
@@ -29,6 +30,7 @@ from flax import nnx
 from tcat2m_jax.config import Config, GenerationConfig, check_seed
 from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
+from tcat2m_jax.nn.own_length import map_at_lengths
 from tcat2m_jax.ops.sampling import masked_decode, masked_inpaint, residual_decode
 
 BUCKET = 8  # tokens (32 frames)
@@ -201,10 +203,20 @@ class Pipeline:
                        seq_len=seq_len, generation=g, num_quantizers=self.num_quantizers,
                        num_codes=self.num_codes)
 
-    def _decode(self, codes: np.ndarray) -> np.ndarray:
-        """codes [B, N, Q] (-1 past the length) -> de-normalised features [B, 4N, F]."""
-        feats = np.asarray(_decode(self._vq, self.codebook, jnp.asarray(codes)))
-        return feats * self.std + self.mean
+    def _decode(self, codes: np.ndarray, tokens) -> np.ndarray:
+        """codes [B, N, Q] (-1 past the length), tokens [B] -> de-normalised features
+        [B, 4N, F], each row decoded at its own length (`nn.own_length`), 0 past it."""
+        feats = map_at_lengths(lambda c: _decode(self._vq, self.codebook, jnp.asarray(c)),
+                               codes, tokens, ratio=self.unit)
+        t = np.arange(feats.shape[1])[None, :, None]
+        return np.where(t < np.asarray(tokens).reshape(-1, 1, 1) * self.unit,
+                        feats * self.std + self.mean, 0.0).astype(np.float32)
+
+    def _tokenize(self, norm: np.ndarray, frames) -> np.ndarray:
+        """Normalised features [B, T, F] valid up to frames [B] (multiples of 4) -> codes
+        [B, T/4, Q], each row tokenized at its own length, -1 past it."""
+        return map_at_lengths(lambda x: _tokenize(self._vq, self.codebook, jnp.asarray(x)),
+                              norm, frames, ratio=Fraction(1, self.unit), fill=-1)
 
     def _finish(self, texts, frames, codes, feats) -> Motions:
         frames = np.asarray(frames, np.int32)
@@ -268,7 +280,7 @@ class Pipeline:
                                    seq_len=int(n), g=g)
             codes[rows, :n] = np.asarray(c)
         codes = np.where(np.arange(self.n_max)[None, :, None] < tokens[:, None, None], codes, -1)
-        return codes, self._decode(codes)
+        return codes, self._decode(codes, tokens)
 
     def residuals_from_base(self, cond: np.ndarray, features: np.ndarray, frames: np.ndarray,
                             *, key: jax.Array, settings: GenerationConfig | None = None
@@ -285,16 +297,14 @@ class Pipeline:
                              f"got {feats.shape}")
         tokens = np.asarray(frames, np.int32) // self.unit
         norm = (feats - self.mean) / self.std
-        base = np.asarray(_tokenize(self._vq, self.codebook, jnp.asarray(norm)))[..., 0]
-        n = base.shape[1]
-        valid = np.arange(n)[None, :] < tokens[:, None]
-        base = np.where(valid, base, -1)
+        base = self._tokenize(norm, tokens * self.unit)[..., 0]  # -1 past each length
+        valid = np.arange(base.shape[1])[None, :] < tokens[:, None]
         codes = np.asarray(_residuals(self._res, key, jnp.asarray(cond), jnp.asarray(base),
                                       jnp.asarray(tokens), generation=g,
                                       num_quantizers=self.num_quantizers,
                                       num_codes=self.num_codes))
         codes = np.where(valid[..., None], codes, -1)
-        return codes, self._decode(codes)
+        return codes, self._decode(codes, tokens)
 
     def edit(self, features: np.ndarray, text: str, *, start: int, end: int,
              seed: int = 0, **settings) -> Motions:
@@ -337,7 +347,7 @@ class Pipeline:
         new = np.asarray(self._sample_codes(jax.random.key(seed), cond, np.asarray([tokens]),
                                             seq_len=tokens, g=g, codes=codes, fixed=fixed))
         new = np.where(fixed[..., None], codes, new)  # token-exact outside the range
-        decoded = self._decode(new)[0, :window]
+        decoded = self._decode(new, [tokens])[0]
         feats = features.copy()
         feats[start:end] = decoded[start - first:end - first]
         return self._finish([text], [total], new, feats[None])
@@ -381,7 +391,7 @@ class Pipeline:
                                       num_quantizers=self.num_quantizers,
                                       num_codes=self.num_codes))
         codes = np.where(codes >= self.num_codes, -1, codes)
-        feats = self._decode(codes)
+        feats = self._decode(codes, [total])
         return self._finish([" / ".join(texts)], [total * self.unit], codes, feats)
 
 

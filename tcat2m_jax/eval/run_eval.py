@@ -64,6 +64,7 @@ from tcat2m_jax.eval.gait import (
 from tcat2m_jax.eval.physics import foot_skating_ratio
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.evaluator import T2MEvaluator
+from tcat2m_jax.nn.own_length import map_at_lengths
 
 # generate_fn(key, batch) -> (raw features [B, T, F] (dataset units, not normalised), lengths [B])
 RawGenerateFn = Callable[[jax.Array, Mapping[str, Any]], tuple[Any, Any]]
@@ -379,11 +380,13 @@ def _fid_halves(evaluator, batches: list[dict], key: jax.Array) -> float:
                                           *metrics.activation_statistics(b)))
 
 
-def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray], np.ndarray], dataset,
+def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                           dataset,
                            evaluator: T2MEvaluator, *, word_vectorizer: WordVectorizer, mean,
                            std, key: jax.Array, eval_config: EvalConfig, joints_num: int,
                            checks: MotionChecks | None = None) -> dict[str, float]:
-    """Tokenizer reconstruction of the split: `reconstruct_fn(raw [B, T, F]) -> raw [B, T, F]`.
+    """Tokenizer reconstruction of the split: `reconstruct_fn(raw [B, T, F], lengths [B]) ->
+    raw [B, T, F]` (valid up to each length).
     Returns fid, top1-3, matching_score, diversity (of the reconstructions), mpjpe_mm (each
     pose's root moved to the origin) and mpjpe_global_mm (with the root trajectory: what makes
     a walk travel instead of glide). `checks` (a `MotionChecks`) collects the gait and jump
@@ -393,7 +396,7 @@ def reconstruction_metrics(reconstruct_fn: Callable[[np.ndarray], np.ndarray], d
     texts, recons, gts, errors, global_errors = [], [], [], [], []
     text_fn, motion_fn = protocol.text_embeddings_jit, protocol.motion_embeddings_jit
     for b in batches:
-        recon = np.asarray(reconstruct_fn(b["raw"]), np.float32)
+        recon = np.asarray(reconstruct_fn(b["raw"], b["lengths"]), np.float32)
         texts.append(np.asarray(text_fn(evaluator, b["word_embs"], b["pos_onehot"],
                                         b["cap_lens"])))
         gts.append(np.asarray(motion_fn(evaluator, b["motions"], b["lengths"])))
@@ -477,16 +480,19 @@ def _pipeline_generator(pipe, *, shuffle: bool = False, true_base: bool = False
     return generate
 
 
-def _tokenizer_reconstructor(pipe) -> Callable[[np.ndarray], np.ndarray]:
-    """Raw features -> the tokenizer's reconstruction (nearest codes, no dropout), raw."""
+def _tokenizer_reconstructor(pipe) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """Raw features [B, T, F], lengths [B] -> the tokenizer's reconstruction (nearest codes, no
+    dropout), raw, each clip at its own length (`nn.own_length`: a padded clip is not the
+    input the tokenizer trained on)."""
     model = pipe.vq_model
     vq_mean = np.asarray(model.mean[...], np.float32).reshape(1, 1, -1)
     vq_std = np.asarray(model.std[...], np.float32).reshape(1, 1, -1)
     split = nnx.split(model)
 
-    def reconstruct(raw):
-        recon = _reconstruct(split, pipe.codebook, jnp.asarray((raw - vq_mean) / vq_std))
-        return np.asarray(recon) * vq_std + vq_mean
+    def reconstruct(raw, lengths):
+        recon = map_at_lengths(lambda x: _reconstruct(split, pipe.codebook, jnp.asarray(x)),
+                               (raw - vq_mean) / vq_std, lengths)
+        return recon * vq_std + vq_mean
 
     return reconstruct
 

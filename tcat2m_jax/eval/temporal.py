@@ -13,20 +13,22 @@ wrapped for cyclic actions). Both are averaged over the categories (each categor
 Categories: the synthetic data's ground truth (`synth_categories.json`) when it has phases,
 else the dataset's caption-derived ones. A latent step covers 4 frames; its phase label is
 that of its third frame (4 k + 2).
-Clips are encoded zero-padded to `max_motion_length` in one compiled program; only the first
-length // 4 latents are kept (the encoder's receptive field reaches a few steps into the
-padding at the end).
+Each clip is encoded at its own length (`nn.own_length`: padding would reach a few latents
+into the clip through the encoder's receptive field).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from fractions import Fraction
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
 from tcat2m_jax.eval.alignment import kendalls_tau, phase_alignment
+from tcat2m_jax.nn.own_length import map_at_lengths
 
 UNIT = 4
 
@@ -53,7 +55,8 @@ def clip_latents(vq_model, dataset, *, batch_size: int = 32) -> list[np.ndarray]
             x[b, :n] = dataset.denormalize(clip.motion[:n])
             lengths.append(n)
         x = (x - vq_mean) / vq_std
-        z = np.asarray(_encode(split, x))
+        z = map_at_lengths(lambda v: _encode(split, jnp.asarray(v)), x[:len(clips)], lengths,
+                           ratio=Fraction(1, UNIT))
         out += [z[b, :n // UNIT] for b, n in enumerate(lengths)]
     return out
 

@@ -12,8 +12,9 @@ resume, so the best survives restarts). What is generated, as in the anchors' ev
   decoded with the base layer alone (residual layers are not trained yet);
 - `res`: the ground-truth base codes of the clips, residual layers by the current residual
   transformer, decoded with all layers.
-Lengths are the clips' own. FID compares the embedding distributions of the generated and the
-ground-truth validation clips (evaluator-normalised, zero past each length).
+Lengths are the clips' own, each clip decoded at its own (`nn.own_length`). FID compares the
+embedding distributions of the generated and the ground-truth validation clips
+(evaluator-normalised, zero past each length).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from tcat2m_jax.config import Config
 from tcat2m_jax.eval import metrics
 from tcat2m_jax.eval.protocol import motion_embeddings_jit
 from tcat2m_jax.nn.model_state import merge_model
+from tcat2m_jax.nn.own_length import map_at_lengths
 
 BEST_FILE = "best.json"
 _GEN_SEED = 97
@@ -85,7 +87,11 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
                                   lengths, num_quantizers=vq.num_quantizers,
                                   num_codes=vq.num_codes, **g.residual_kwargs())
         valid = jnp.arange(codes.shape[1])[None, :, None] < lengths[:, None, None]
-        return nnx.merge(*vq_split).decode_codes(jnp.where(valid, out, -1), codebooks.codebook)
+        return jnp.where(valid, out, -1)
+
+    @jax.jit
+    def decode(codes):
+        return nnx.merge(*vq_split).decode_codes(codes, codebooks.codebook)
 
     batches = list(val_set.iter_batches(bs))
     unit = config.data.unit_length
@@ -97,9 +103,10 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
         nonlocal best
         embs = []
         for i, b in enumerate(batches):
-            feats = np.asarray(generate(state.params, state.model_state, b,
+            codes = np.asarray(generate(state.params, state.model_state, b,
                                         jax.random.key(_GEN_SEED + i)))
             frames = np.asarray(b["lengths"], np.int32) * unit
+            feats = map_at_lengths(decode, codes, b["lengths"], ratio=unit)  # each alone
             x = to_evaluator_space(feats * vq_std + vq_mean, frames, evaluator_run.mean,
                                    evaluator_run.std)
             embs.append(np.asarray(motion_embeddings_jit(evaluator_run.evaluator, x, frames)))

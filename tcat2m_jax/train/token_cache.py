@@ -6,7 +6,8 @@ computed once per (split, tokenizer, text encoder) and stored in `W/cache/`:
 
     tokens-<split>-<fingerprint>.npz
         codes [M, N, Q] int32   RVQ codes of each clip (whole clip from frame 0, cut to a multiple
-                                of 4 frames and to 196 frames), -1 past the clip's tokens
+                                of 4 frames and to 196 frames, tokenized at its own length), -1
+                                past the clip's tokens
         lengths [M] int32       tokens per clip (frames // 4)
         frames [M] int32        frames per clip
         category [M] int32
@@ -26,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 import jax
@@ -33,7 +35,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from tcat2m_jax.data.sampler import step_rng
+from tcat2m_jax.nn.own_length import map_at_lengths
 
+# How clips are tokenized, part of the fingerprint: caches of the earlier padded-batch
+# tokenization are not reused.
+TOKENIZATION = "own-length"
 _STREAM_PERM = 11
 _STREAM_CAPTION = 12
 
@@ -108,7 +114,6 @@ def build_token_set(dataset, vq_model, codebook: jax.Array, text_cache, *,
       text_cache: a `TextFeatureCache` (pooled features of every caption).
     """
     unit = dataset.config.unit_length
-    n_max = dataset.config.max_motion_length // unit
 
     @jax.jit
     def tokenize(motion):
@@ -116,11 +121,11 @@ def build_token_set(dataset, vq_model, codebook: jax.Array, text_cache, *,
 
     codes, lengths, frames, categories = [], [], [], []
     for batch in dataset.iter_batches(batch_size):
-        c = np.asarray(tokenize(jnp.asarray(batch["motion"])), np.int32)  # [B, n_max, Q]
+        # Each clip at its own length (`nn.own_length`), -1 past it: [B, n_max, Q].
+        c = map_at_lengths(lambda x: tokenize(jnp.asarray(x)), batch["motion"],
+                           batch["length"], ratio=Fraction(1, unit), fill=-1)
         tokens = batch["length"] // unit
-        past = np.arange(n_max)[None, :] >= tokens[:, None]
-        c = np.where(past[..., None], -1, c)
-        codes.append(c)
+        codes.append(c.astype(np.int32))
         lengths.append(tokens.astype(np.int32))
         frames.append(batch["length"].astype(np.int32))
         categories.append(np.asarray(batch["category"], np.int32))
@@ -137,7 +142,7 @@ def cached_token_set(cache_dir: Path, split: str, dataset, vq_model, codebook, t
                      vq_identity: str) -> TokenSet:
     """`build_token_set`, read from / written to `cache_dir` under a fingerprint."""
     ids = ",".join(clip.id for clip in dataset.clips)
-    fp = fingerprint(vq_identity, text_cache.encoder.identity, split, ids)
+    fp = fingerprint(TOKENIZATION, vq_identity, text_cache.encoder.identity, split, ids)
     path = Path(cache_dir) / f"tokens-{split}-{fp}.npz"
     if path.is_file():
         return TokenSet.load(path)

@@ -205,7 +205,7 @@ def test_ground_truth_against_itself(setup):
         lambda key, b: (b["raw"], b["lengths"]), dataset, s["evaluator"], key=jax.random.key(0),
         check_references=references, **common)["motion_checks"]
     checks = MotionChecks(references, fps=dataset.config.fps, feet=FEET[22])
-    rec = run_eval.reconstruction_metrics(lambda raw: raw, dataset, s["evaluator"],
+    rec = run_eval.reconstruction_metrics(lambda raw, lengths: raw, dataset, s["evaluator"],
                                           key=jax.random.key(1), checks=checks, **common)
     assert abs(rec["fid"]) < 1e-3 and rec["mpjpe_mm"] == rec["mpjpe_global_mm"] == 0.0
     # The identity's gait and jump checks are the ground truth's (the same clips, one batch).
@@ -222,7 +222,7 @@ def test_a_drifting_root_is_a_global_error_only(setup):
     mean = np.load(s["stats"] / "eval_t2m_mean.npy").astype(np.float32)
     std = np.load(s["stats"] / "eval_t2m_std.npy").astype(np.float32)
 
-    def drift(raw):
+    def drift(raw, lengths):
         out = raw.copy()
         out[..., 2] += 0.01   # root linear velocity (z, in the root's facing frame), m / frame
         return out
