@@ -1,7 +1,7 @@
 """Keeping the best transformer checkpoint by an evaluator's FID on the validation split.
 
     fid_keeper(stage, config, model_def, val_set, val_dataset, workdir, evaluator_run,
-               export) -> eval_fn(state, step) -> {"fid": float}
+               export) -> eval_fn(state, step) -> {"fid", "best_fid", "top1", "top3"}
 
 As the official MoMask trainers keep `net_best_fid.tar`: at every validation the stage's current
 parameters generate the validation clips and the evaluator's FID against the ground truth is
@@ -14,7 +14,9 @@ resume, so the best survives restarts). What is generated, as in the anchors' ev
   transformer, decoded with all layers.
 Lengths are the clips' own, each clip decoded at its own (`nn.own_length`). FID compares the
 embedding distributions of the generated and the ground-truth validation clips
-(evaluator-normalised, zero past each length).
+(evaluator-normalised, zero past each length); R-precision (top-1, top-3) matches each clip's
+first caption to its generated motion among groups of 32 as the protocol does, so the curve
+shows text agreement beside FID.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from tcat2m_jax.nn.model_state import merge_model
 from tcat2m_jax.nn.own_length import map_at_lengths
 
 BEST_FILE = "best.json"
+GROUP = 32  # R-precision among 32 candidates, as the evaluation protocol
 _GEN_SEED = 97
 
 
@@ -49,6 +52,32 @@ def _gt_embeddings(val_dataset, evaluator_run, batch: int) -> np.ndarray:
         out.append(np.asarray(motion_embeddings_jit(evaluator_run.evaluator, x,
                                                     np.asarray(b["length"], np.int32))))
     return np.concatenate(out)
+
+
+def _text_embeddings(val_dataset, evaluator_run, max_text_len: int) -> np.ndarray:
+    """The evaluator's embedding [M, D] of each val clip's first caption (the one the token
+    set's `iter_batches` conditions on)."""
+    from tcat2m_jax.eval.protocol import text_embeddings_jit
+
+    tokens = [clip.captions[0].tokens for clip in val_dataset.clips]
+    vectorizer = evaluator_run.vectorizer(tokens)
+    out = []
+    for first in range(0, len(tokens), GROUP):
+        words, pos, lens = vectorizer.encode_batch(tokens[first:first + GROUP],
+                                                   max_text_len=max_text_len)
+        out.append(np.asarray(text_embeddings_jit(evaluator_run.evaluator, words, pos, lens)))
+    return np.concatenate(out)
+
+
+def r_precision_in_groups(texts: np.ndarray, motions: np.ndarray) -> list[float]:
+    """Top-1..3 rates of matching text i to motion i among groups of `GROUP` consecutive rows
+    (the protocol's batches of 32; a last smaller group is dropped, as the protocol does; a
+    split of fewer than 32 clips is one group)."""
+    group = min(GROUP, len(texts))
+    n = len(texts) // group * group
+    counts = sum(metrics.r_precision(texts[i:i + group], motions[i:i + group])
+                 for i in range(0, n, group))
+    return [float(c) / n for c in counts]
 
 
 def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, workdir: Path,
@@ -94,6 +123,7 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
         return nnx.merge(*vq_split).decode_codes(codes, codebooks.codebook)
 
     batches = list(val_set.iter_batches(bs))
+    texts = _text_embeddings(val_dataset, evaluator_run, config.eval.max_text_len)
     unit = config.data.unit_length
     best_path = workdir / stage / "best"
     best = json.loads((best_path / BEST_FILE).read_text()) if (best_path / BEST_FILE).is_file() \
@@ -112,11 +142,13 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
             embs.append(np.asarray(motion_embeddings_jit(evaluator_run.evaluator, x, frames)))
         emb = np.concatenate(embs)
         fid = metrics.frechet_distance(*gt_stats, *metrics.activation_statistics(emb))
+        top = r_precision_in_groups(texts, emb)
         if best is None or fid < best["fid"]:
             export(state, best_path)
             best = {"step": int(step), "fid": float(fid),
                     "evaluator": evaluator_run.identity}
             (best_path / BEST_FILE).write_text(json.dumps(best, indent=2))
-        return {"fid": float(fid), "best_fid": float(best["fid"])}
+        return {"fid": float(fid), "best_fid": float(best["fid"]), "top1": top[0],
+                "top3": top[2]}
 
     return eval_fn

@@ -39,6 +39,9 @@ def test_best_is_the_lowest_validation_fid(setup, stage, train):
     fids = {r["step"]: r["val/fid"] for r in read_jsonl(s["run"] / stage / "metrics.jsonl")
             if "val/fid" in r}
     assert sorted(fids) == [2, 4, 6] and all(np.isfinite(list(fids.values())))
+    tops = [r["val/top3"] for r in read_jsonl(s["run"] / stage / "metrics.jsonl")
+            if "val/top3" in r]
+    assert len(tops) == 3 and all(0.0 <= t <= 1.0 for t in tops)
     best = json.loads((s["run"] / stage / "best" / "best.json").read_text())
     step = min(fids, key=fids.get)
     assert best["step"] == step and best["fid"] == pytest.approx(fids[step])
@@ -54,3 +57,14 @@ def test_needs_a_generating_stage(setup):
     with pytest.raises(ValueError, match="stage 'length' generates no motion"):
         fid_keeper("length", setup["config"], None, None, None, setup["run"],
                    setup["evaluator"], lambda *a: None)
+
+
+def test_r_precision_in_groups_of_32():
+    from tcat2m_jax.train.best_checkpoint import r_precision_in_groups
+
+    rng = np.random.default_rng(0)
+    texts = rng.normal(size=(70, 8))
+    assert r_precision_in_groups(texts, texts) == [1.0, 1.0, 1.0]  # 64 rows in 2 groups
+    top = r_precision_in_groups(texts, rng.normal(size=(70, 8)))  # unrelated: near chance
+    assert top[2] < 0.4  # chance 3/32 = 0.094; 0.4 is > 5 binomial sd above it at n = 64
+    assert r_precision_in_groups(texts[:5], texts[:5]) == [1.0, 1.0, 1.0]  # one group of 5
