@@ -42,6 +42,16 @@ def _positive_int(name: str):
     return parse
 
 
+def _host_name(text: str) -> str:
+    """`--allow-host`: a DNS name (letters, digits, '-', '.')."""
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]{0,252}[A-Za-z0-9])?", text) or ".." in text:
+        raise argparse.ArgumentTypeError(f"expected a host name (letters, digits, '-', '.'), "
+                                         f"got {text!r}")
+    return text
+
+
 def _print_json(obj) -> None:
     print(json.dumps(obj, indent=2, default=str))
 
@@ -74,7 +84,7 @@ def cmd_data_synth(args: argparse.Namespace) -> int:
 
     summary = write_synthetic_dataset(
         args.out, clips_per_category=args.clips_per_category, seed=args.seed,
-        dataset=args.dataset,
+        dataset=args.dataset, overwrite=args.overwrite,
     )
     _print_json(summary)
     return 0
@@ -396,7 +406,7 @@ def cmd_eval_self_trained(args: argparse.Namespace) -> int:
                           progress=True)
     print(format_report(result))
     if args.out is not None:
-        print(f"wrote {write_json(result, args.out)}")
+        print(f"wrote {write_json(result, args.out, overwrite=args.overwrite)}")
     return 0
 
 
@@ -406,6 +416,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise CLIError(f"--run {args.run}: run directory not found")
     if not args.data.is_dir():
         raise CLIError(f"--data {args.data}: dataset directory not found")
+    if args.out is not None:  # refused before minutes of evaluation, not after
+        checks.output_file(args.out, "--out", suffixes=(".json",), overwrite=args.overwrite)
     if args.evaluator_run is not None:
         if args.evaluator is not None:
             raise CLIError("--evaluator and --evaluator-run: give one of them")
@@ -456,7 +468,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                           progress=True)
     print(format_report(result))
     if args.out is not None:
-        print(f"wrote {write_json(result, args.out)}")
+        print(f"wrote {write_json(result, args.out, overwrite=args.overwrite)}")
     return 0
 
 
@@ -510,7 +522,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     checks.run_config(args.run)
     serve(args.run, host=args.host, port=args.port, allow_remote=args.allow_remote,
           warmup=not args.no_warmup, max_queue=args.queue_size,
-          limits=Limits(max_samples=args.max_samples))
+          limits=Limits(max_samples=args.max_samples), allowed_hosts=tuple(args.allow_host))
     return 0
 
 
@@ -535,6 +547,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed of the generated clips")
     p.add_argument("--dataset", choices=("humanml3d", "kit"), default="humanml3d",
                    help="HumanML3D (22 joints, 263 dims) or KIT-ML (21 joints, 251 dims) layout")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier synthetic dataset in --out")
     p.set_defaults(func=cmd_data_synth)
     p = data_sub.add_parser("categories", help="derive action categories from captions")
     p.add_argument("--data", type=Path, required=True, help="dataset directory (texts/)")
@@ -550,6 +564,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=checks.finite_float, default=20.0, help="resample to (20)")
     p.add_argument("--scale", type=checks.finite_float, default=None,
                    help="metres per file unit (default: from the figure's height)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the dataset in a non-empty --out (its old clips are removed)")
     p.set_defaults(func=cmd_data_from_bvh)
 
     p = sub.add_parser("export", help="write a saved motion (features or joints .npy) as BVH, "
@@ -719,6 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", help="dataset split to evaluate on")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated motions")
     p.add_argument("--out", type=Path, default=None, help="metrics JSON to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     _add_set_flag(p, "eval")
     p.set_defaults(func=cmd_eval)
 
@@ -750,6 +767,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8000, help="port (0: any free one)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a --host other machines can reach (no authentication)")
+    p.add_argument("--allow-host", action="append", type=_host_name, default=[],
+                   metavar="NAME",
+                   help="also answer requests whose Host header is NAME (besides localhost, "
+                        "127.0.0.0/8 and [::1]; repeatable)")
     p.add_argument("--queue-size", type=_positive_int("--queue-size"), default=16,
                    help="requests waiting for the model before new ones get 503")
     p.add_argument("--max-samples", type=_positive_int("--max-samples"), default=8,
@@ -830,7 +851,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, name="--out")
     stem = out / args.motion.stem
     check_outputs(export_files(stem, args.to, features=features is not None), name="--out",
-                  overwrite=args.overwrite)
+                  overwrite=args.overwrite, root=out)
     entry = export_motion(stem, joints=data, features=features, formats=args.to,
                           skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
                           clean_feet=not args.no_clean_feet, keep_root=args.keep_root)
@@ -843,7 +864,8 @@ def cmd_data_from_bvh(args: argparse.Namespace) -> int:
 
     if not args.src.is_dir():
         raise CLIError(f"SRC {args.src}: folder not found")
-    _print_json(bvh_folder_to_dataset(args.src, args.out, fps=args.fps, scale=args.scale))
+    _print_json(bvh_folder_to_dataset(args.src, args.out, fps=args.fps, scale=args.scale,
+                                      overwrite=args.overwrite))
     return 0
 
 

@@ -164,13 +164,13 @@ def bundle(path: Path, texts: Sequence[str], *, prefix: str, render: bool,
            overwrite: bool, formats=None) -> Path:
     """`--out` of generate/edit: a writable folder in which the motions' files replace nothing
     (unless `overwrite`) and whose `index.json`, if any, can be merged."""
-    from tcat2m_jax.io.outputs import bundle_files, check_outputs, read_index
+    from tcat2m_jax.io.outputs import check_bundle
 
-    output_dir(path)
+    if formats is None:
+        formats = ("npy",) + ("gif",) * render + ("bvh",)
     try:
-        check_outputs(bundle_files(path, texts, prefix=prefix, render=render, formats=formats),
-                      name="--out", overwrite=overwrite)
-        read_index(path)
+        check_bundle(path, texts, prefix=prefix, formats=formats, name="--out",
+                     overwrite=overwrite)
     except (OSError, ValueError) as e:
         raise CLIError(str(e)) from None
     return path
@@ -179,12 +179,14 @@ def bundle(path: Path, texts: Sequence[str], *, prefix: str, render: bool,
 def output_file(path: Path, flag: str, *, suffixes: Sequence[str], overwrite: bool) -> Path:
     """`path` if a file with one of `suffixes` can be written there, replacing none unless
     `overwrite`."""
-    if path.is_dir():
+    if path.is_dir() and not path.is_symlink():
         raise CLIError(f"{flag} {path}: is a directory, expected a {' / '.join(suffixes)} file "
                        "name")
     if path.suffix.lower() not in suffixes:
         raise CLIError(f"{flag} {path}: expected a {' / '.join(suffixes)} file name")
-    if path.exists() and not overwrite:
+    from tcat2m_jax import fs
+
+    if fs.taken(path) and not overwrite:  # a symlink counts (and is replaced, never followed)
         raise CLIError(f"{flag} {path}: exists; pass --overwrite to replace it")
     output_dir(path.parent, flag)
     return path

@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tcat2m_jax import fs
+
 if TYPE_CHECKING:
     from tcat2m_jax.config import Config
 
@@ -77,7 +79,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
     if not (data_dir / "all.txt").is_file():
         log(f"[demo] 1/5 writing a synthetic dataset to {data_dir}")
         summary["data"] = write_synthetic_dataset(data_dir, clips_per_category=clips_per_category,
-                                                  seed=seed)
+                                                  seed=seed, overwrite=True)  # its own folder
     else:
         log(f"[demo] 1/5 using the synthetic dataset in {data_dir}")
     timings["data_s"] = time.perf_counter() - t0
@@ -111,7 +113,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
             f"{shipped_pipe.config.name})")
     timings["render_s"] = time.perf_counter() - t0
     summary["timings"] = timings
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    fs.write_text(out / "demo_summary.json", json.dumps(summary, indent=2, default=str))
     t0 = time.perf_counter()
     log("[demo] 5/5 measuring quality with a self-trained evaluator")
     summary["quality"] = demo_quality(cfg, data_dir, run_dir, pipe, seed=seed, log=log)
@@ -120,7 +122,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
         summary["quality_shipped"] = demo_quality(cfg, data_dir, run_dir, shipped_pipe,
                                                   seed=seed, log=log)
     timings["quality_s"] = time.perf_counter() - t0
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    fs.write_text(out / "demo_summary.json", json.dumps(summary, indent=2, default=str))
     log(f"[demo] done: open {samples_dir}/*.gif")
     return summary
 

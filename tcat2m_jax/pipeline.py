@@ -66,14 +66,7 @@ class Motions:
         `BodyModel`) is needed for "mesh". FileExistsError before anything is written when one
         of the files exists, unless `overwrite`."""
         from tcat2m_jax.io.motion_export import export_motion, parse_formats
-        from tcat2m_jax.io.outputs import (
-            bundle_files,
-            check_output_dir,
-            check_outputs,
-            merge_index,
-            read_index,
-            sample_stem,
-        )
+        from tcat2m_jax.io.outputs import check_bundle, merge_index, sample_stem
 
         if formats is None:
             formats = ("npy",) + ("gif",) * render + ("bvh",) * bvh
@@ -84,11 +77,11 @@ class Motions:
             body_model = load_body_model(body_model)
         if "mesh" in formats and body_model is None:
             raise ValueError("formats 'mesh': needs body_model (an SMPL / SMPL-H / SMPL-X .npz)")
-        out = check_output_dir(out_dir)
-        check_outputs(bundle_files(out, self.texts, prefix=prefix, formats=formats),
-                      overwrite=overwrite)
-        read_index(out)  # a damaged index is refused before anything is written
-        out.mkdir(parents=True, exist_ok=True)
+        # Nothing is written before every file is checked: none exists unless `overwrite`,
+        # none leaves `out_dir`, a damaged index is refused.
+        out = check_bundle(out_dir, self.texts, prefix=prefix, formats=formats,
+                           overwrite=overwrite)
+        out.mkdir(parents=True, exist_ok=True)  # OUT itself may be a symlink: the user's choice
         written = []
         for i, text in enumerate(self.texts):
             features, joints = self.motion(i)

@@ -37,7 +37,8 @@ def build(root: Path) -> dict:
     with open(root / "build.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)  # other workers wait here until the run exists
         if not done.is_file():
-            write_synthetic_dataset(data, clips_per_category=CLIPS_PER_CATEGORY, seed=1)
+            write_synthetic_dataset(data, clips_per_category=CLIPS_PER_CATEGORY, seed=1,
+                                    overwrite=True)  # a build killed earlier
             config = shared_config()
             summaries = {}
             for name, fn in zip(STAGES, (train_vq, train_mask, train_res, train_length),

@@ -3,7 +3,8 @@
 Floors, lowest first; a module may import its own package and anything on a lower floor:
 
     0.9 tcc_params                              the TCC loss's settings (config extends them)
-    1  config, malloc, compile_cache, formats   foundations (`formats`: file readers, no Flax)
+    1  config, malloc, compile_cache, formats,  foundations (`formats`: file readers, no Flax;
+       fs                                       `fs`: safe writes, bounded reads)
     2  motion, kernels -> ops                   pure math (no Flax); ops may use kernels
     3  nn                                       Flax modules, text encoders (`nn/text/`)
     4  data                                     datasets (MiniLM's word vectors through `nn.text`)
@@ -30,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "tcat2m_jax"
 # Package (first name under tcat2m_jax, or a root module) -> floor. 5.x: one floor, ordered.
 FLOORS = {
-    "config": 1, "malloc": 1, "compile_cache": 1, "formats": 1, "tcc_params": 0.9,
+    "config": 1, "malloc": 1, "compile_cache": 1, "formats": 1, "fs": 1, "tcc_params": 0.9,
     "motion": 2, "kernels": 2, "ops": 2.1,
     "nn": 3,
     "data": 4,

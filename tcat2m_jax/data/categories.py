@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.data import pos
 from tcat2m_jax.data.captions import Caption, clip_id, group_by_span, read_caption_file
 
@@ -264,9 +265,7 @@ def build_category_file(
     if not clips:
         raise ValueError(f"data directory {data_dir}: texts/ holds no readable captions")
     cmap = derive_categories(clips, num_categories=num_categories)
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    out_path.write_text(json.dumps(cmap.to_json(), indent=1) + "\n")
+    out_path = fs.write_text(out_path, json.dumps(cmap.to_json(), indent=1) + "\n")
     hist = cmap.histogram()
     untagged = sum(1 for caps in clips.values() for c in caps if not c.tokens)
     return {

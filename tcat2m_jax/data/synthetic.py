@@ -46,6 +46,7 @@ from typing import Literal
 
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.data.phases import PHASES_DIR, PHASES_FILE
 from tcat2m_jax.data.synth_captions import caption_lines
 from tcat2m_jax.data.synth_motions import CATEGORIES, CYCLIC_PHASE, generate_clip, to_kit
@@ -144,7 +145,7 @@ def _stratified_split(ids_by_category: dict[str, list[str]], rng: np.random.Gene
     return {k: sorted(v) for k, v in splits.items()}
 
 
-def _prepare_out_dir(out: Path) -> None:
+def _prepare_out_dir(out: Path, overwrite: bool) -> None:
     if out.exists() and not out.is_dir():
         raise ValueError(f"out_dir: {str(out)!r} exists and is not a directory")
     if out.is_dir() and any(out.iterdir()) and not (out / _MARKER).is_file():
@@ -152,7 +153,13 @@ def _prepare_out_dir(out: Path) -> None:
             f"out_dir: {str(out)!r} is not empty and holds no synthetic dataset "
             f"({_MARKER}); refusing to write into it"
         )
+    if (out / _MARKER).is_file() and not overwrite:
+        raise FileExistsError(f"out_dir: {str(out)!r} holds a synthetic dataset already; pass "
+                              "--overwrite (overwrite=True) to replace it, or choose another "
+                              "folder")
     for sub in _SUBDIRS:
+        if (out / sub).is_symlink():
+            raise ValueError(f"out_dir: {out / sub} is a symlink; refusing to write through it")
         if (out / sub).is_dir():  # an earlier synthetic dataset: replace it entirely
             shutil.rmtree(out / sub)
         (out / sub).mkdir(parents=True, exist_ok=True)
@@ -160,7 +167,8 @@ def _prepare_out_dir(out: Path) -> None:
 
 def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int = 0,
                             categories: Sequence[str] = CATEGORIES,
-                            dataset: Literal["humanml3d", "kit"] = "humanml3d") -> dict:
+                            dataset: Literal["humanml3d", "kit"] = "humanml3d",
+                            overwrite: bool = False) -> dict:
     """Write the dataset to `out_dir` (see the module docstring); returns a summary dict.
 
     `dataset="kit"` writes the KIT-ML variant instead: the same motions mapped to KIT's 21 joints
@@ -168,7 +176,8 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
     reference skeleton, so each clip keeps its own bone lengths, all equal here).
     The summary has `path`, `dataset`, `clips`, `frames` (feature frames in total),
     `categories`, `clips_per_category`, `seed`, `splits` (clip counts) and `seconds` (wall time).
-    `out_dir` must be empty, absent, or an earlier synthetic dataset (which is replaced).
+    `out_dir` must be empty, absent, or an earlier synthetic dataset, which is replaced only
+    with `overwrite=True` (FileExistsError otherwise); a folder holding anything else is refused.
     """
     start = time.perf_counter()
     if isinstance(clips_per_category, bool) or not isinstance(clips_per_category, int) or \
@@ -185,7 +194,7 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
         raise ValueError(f"dataset: expected 'humanml3d' or 'kit', got {dataset!r}")
     fps, joints_num = (20.0, 22) if dataset == "humanml3d" else (12.5, 21)
     out = Path(out_dir)
-    _prepare_out_dir(out)
+    _prepare_out_dir(out, overwrite)
     extract, recover = _feature_fns(dataset)
 
     total = len(categories) * clips_per_category
@@ -210,11 +219,11 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
         else:  # pragma: no cover - never seen; guards against a silent NaN file
             raise RuntimeError(f"clip {clip_id} ({cat}): non-finite features in "
                                f"{_MAX_ATTEMPTS} attempts")
-        np.save(out / "new_joint_vecs" / f"{clip_id}.npy", feats)
-        np.save(out / "new_joints" / f"{clip_id}.npy", joints)
-        np.save(out / PHASES_DIR / f"{clip_id}.npy", clip.phase[: len(feats)])
+        fs.save_npy(out / "new_joint_vecs" / f"{clip_id}.npy", feats)
+        fs.save_npy(out / "new_joints" / f"{clip_id}.npy", joints)
+        fs.save_npy(out / PHASES_DIR / f"{clip_id}.npy", clip.phase[: len(feats)])
         lines = caption_lines(rng, cat, clip.attributes, num=3)
-        (out / "texts" / f"{clip_id}.txt").write_text("\n".join(lines) + "\n")
+        fs.write_text(out / "texts" / f"{clip_id}.txt", "\n".join(lines) + "\n")
         ids_by_category[cat].append(clip_id)
         category_of[clip_id] = cat
         features_of[clip_id] = feats
@@ -222,15 +231,15 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
 
     splits = _stratified_split(ids_by_category, np.random.default_rng([seed, 2]))
     for name, ids in (*splits.items(), ("all", sorted(category_of))):
-        (out / f"{name}.txt").write_text("".join(f"{i}\n" for i in ids))
+        fs.write_text(out / f"{name}.txt", "".join(f"{i}\n" for i in ids))
     mean, std = normalization_stats([features_of[i] for i in splits["train"] or sorted(
         category_of)], joints_num)
-    np.save(out / "Mean.npy", mean)
-    np.save(out / "Std.npy", std)
-    (out / _MARKER).write_text(json.dumps(dict(sorted(category_of.items())), indent=1) + "\n")
-    (out / PHASES_FILE).write_text(json.dumps(
+    fs.save_npy(out / "Mean.npy", mean)
+    fs.save_npy(out / "Std.npy", std)
+    fs.write_text(out / _MARKER, json.dumps(dict(sorted(category_of.items())), indent=1) + "\n")
+    fs.write_text(out / PHASES_FILE, json.dumps(
         {"cyclic": sorted(c for c in categories if c in CYCLIC_PHASE)}, indent=1) + "\n")
-    (out / "README.txt").write_text(_README.format(
+    fs.write_text(out / "README.txt", _README.format(
         num_categories=len(categories), categories=", ".join(categories),
         per_category=clips_per_category, seed=seed, dataset=dataset, fps=fps,
         joints_num=joints_num, dim=12 * joints_num - 1,

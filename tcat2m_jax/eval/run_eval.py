@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax import fs
 from tcat2m_jax.config import Config, EvalConfig
 from tcat2m_jax.data.word_vectors import WordVectorizer
 from tcat2m_jax.eval import metrics, protocol
@@ -676,8 +677,10 @@ def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[s
     return lines
 
 
-def write_json(result: Mapping[str, Any], path: str | Path) -> Path:
+def write_json(result: Mapping[str, Any], path: str | Path, *, overwrite: bool = False) -> Path:
+    """`result` as JSON at `path`; FileExistsError when something is there, unless
+    `overwrite` (a symlink there is replaced, never written through)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2, default=float))
-    return path
+    if fs.taken(path) and not overwrite:
+        raise FileExistsError(f"{path}: exists; pass --overwrite (overwrite=True) to replace it")
+    return fs.write_text(path, json.dumps(result, indent=2, default=float))

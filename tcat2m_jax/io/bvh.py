@@ -29,6 +29,7 @@ from typing import Literal
 
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.io.bone_names import rig_names
 from tcat2m_jax.motion.joint_ik import children, global_rotations, local_rotations
 from tcat2m_jax.motion.rest_pose import hinge_joints, rest_offsets
@@ -139,9 +140,7 @@ def write_bvh(joints, path, *, skeleton="humanml3d", fps: float = 20.0,
     order = _dfs_order(kids)
     values = np.concatenate([positions, euler[:, order].reshape(len(arr), -1)], axis=1)
     lines.extend(" ".join(f"{v:.6f}" for v in row) for row in values)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return fs.write_text(path, "\n".join(lines) + "\n")
 
 
 def read_bvh(path) -> dict:

@@ -1,7 +1,7 @@
 """A folder of a user's BVH motion capture -> a dataset in the HumanML3D layout, to train on.
 
     bvh_joints(path, *, fps=20, scale=None) -> [T, 22, 3] metres, y up, at `fps`
-    bvh_folder_to_dataset(src, out, *, fps=20, scale=None) -> report (dict)
+    bvh_folder_to_dataset(src, out, *, fps=20, scale=None, overwrite=False) -> report (dict)
 
 Joints are found by name (`io/bone_names.humanml3d_index`: SMPL names, Mixamo's `mixamorig:*`,
 Blender Rigify's, CMU's `Hips / LeftUpLeg / ...`); a file lacking one of the 22 joints is
@@ -15,15 +15,19 @@ centimetres, 1000-2500 millimetres; 40-100 inches). The layout:
     OUT/texts/ID.txt            copied from SRC/ID.txt where there is one (caption lines)
     OUT/Mean.npy, Std.npy       over all clips (`data.synthetic.normalization_stats`)
     OUT/all.txt, train.txt      every clip (move ids to val.txt / test.txt as you like)
+
+An OUT that holds anything is refused unless `overwrite` (`--overwrite`); then the dataset is
+replaced: the clip files of the layout's folders that the new dataset does not have are
+removed (other files are left alone), so no old motion stays behind unlisted.
 """
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.io.bone_names import humanml3d_index
 from tcat2m_jax.io.bvh import bvh_forward_kinematics, read_bvh
 
@@ -73,7 +77,23 @@ def bvh_joints(path, *, fps: float = 20.0, scale: float | None = None) -> np.nda
     return _resample(joints * metres, 1.0 / bvh["frame_time"], fps)
 
 
-def bvh_folder_to_dataset(src, out, *, fps: float = 20.0, scale: float | None = None) -> dict:
+_LAYOUT = {"new_joint_vecs": ".npy", "new_joints": ".npy", "texts": ".txt"}
+CAPTION_FILE_LIMIT = 1024 * 1024  # bytes of one SRC/ID.txt
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    if fs.taken(out) and not out.is_dir():
+        raise NotADirectoryError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise FileExistsError(f"--out {out}: not empty (a dataset already?); pass --overwrite "
+                              "(overwrite=True) to replace the dataset in it, or choose an "
+                              "empty folder")
+    for sub in _LAYOUT:
+        fs.make_dir(out / sub)
+
+
+def bvh_folder_to_dataset(src, out, *, fps: float = 20.0, scale: float | None = None,
+                          overwrite: bool = False) -> dict:
     """Convert every `SRC/*.bvh` (see the module); returns `{"clips", "skipped": {file: why}}`."""
     import jax
 
@@ -87,8 +107,7 @@ def bvh_folder_to_dataset(src, out, *, fps: float = 20.0, scale: float | None = 
         raise FileNotFoundError(f"{src}: no .bvh files")
     extract = jax.jit(lambda j: extract_features(j, HUMANML3D))
     recover = jax.jit(lambda f: recover_from_ric(f, 22))
-    for sub in ("new_joint_vecs", "new_joints", "texts"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
+    _check_out(out, overwrite)
     ids, feats, skipped = [], [], {}
     for path in files:
         try:
@@ -100,21 +119,38 @@ def bvh_folder_to_dataset(src, out, *, fps: float = 20.0, scale: float | None = 
             skipped[path.name] = f"{path}: fewer than 3 frames at {fps} fps"
             continue
         f = np.asarray(extract(joints.astype(np.float32)))
-        np.save(out / "new_joint_vecs" / f"{path.stem}.npy", f)
-        np.save(out / "new_joints" / f"{path.stem}.npy", np.asarray(recover(f)))
         caption = path.with_suffix(".txt")
-        if caption.is_file():
-            shutil.copyfile(caption, out / "texts" / f"{path.stem}.txt")
+        text = None
+        if caption.exists():
+            try:
+                text = fs.read_small_text(caption, what="caption file",
+                                          limit=CAPTION_FILE_LIMIT)
+            except ValueError as e:
+                skipped[path.name] = str(e)
+                continue
+        fs.save_npy(out / "new_joint_vecs" / f"{path.stem}.npy", f)
+        fs.save_npy(out / "new_joints" / f"{path.stem}.npy", np.asarray(recover(f)))
+        if text is not None:
+            fs.write_text(out / "texts" / f"{path.stem}.txt", text)
+        elif fs.taken(out / "texts" / f"{path.stem}.txt"):  # an old dataset's caption
+            (out / "texts" / f"{path.stem}.txt").unlink()
         ids.append(path.stem)
         feats.append(f)
     if not ids:
         raise ValueError(f"{src}: no usable .bvh file ({len(skipped)} skipped: "
                          f"{next(iter(skipped.values()))})")
     mean, std = normalization_stats(feats, 22)
-    np.save(out / "Mean.npy", mean)
-    np.save(out / "Std.npy", std)
-    for split in ("all", "train"):
-        (out / f"{split}.txt").write_text("\n".join(ids) + "\n")
+    fs.save_npy(out / "Mean.npy", mean)
+    fs.save_npy(out / "Std.npy", std)
+    for split in ("all", "train", "val", "test"):
+        listed = ids if split in ("all", "train") else []
+        if split in ("all", "train") or fs.taken(out / f"{split}.txt"):
+            fs.write_text(out / f"{split}.txt", "".join(f"{i}\n" for i in listed))
+    keep = set(ids)
+    for sub, suffix in _LAYOUT.items():  # an old dataset's clips do not stay behind
+        for old in (out / sub).glob(f"*{suffix}"):
+            if old.stem not in keep and (old.is_file() or old.is_symlink()):
+                old.unlink()
     return {"out": str(out), "clips": len(ids), "frames": int(sum(len(f) for f in feats)),
             "captions": sum((out / "texts" / f"{i}.txt").is_file() for i in ids),
             "skipped": skipped}

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.io.bone_names import JOINT_NAMES
 from tcat2m_jax.io.bvh import bvh_forward_kinematics, check_joints, read_bvh, write_bvh
 
@@ -23,10 +24,7 @@ def write_npy(joints, path) -> Path:
     arr = np.asarray(joints)
     if arr.ndim != 3 or arr.shape[-1] != 3:
         raise ValueError(f"joints: expected shape [T, J, 3], got {tuple(arr.shape)}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.save(path, arr.astype(np.float32))
-    return path
+    return fs.save_npy(path, arr.astype(np.float32))
 
 
 def write_json(joints, path, *, skeleton="humanml3d", fps: float = 20.0,
@@ -35,12 +33,9 @@ def write_json(joints, path, *, skeleton="humanml3d", fps: float = 20.0,
     arr, skel = check_joints(joints, skeleton)
     if not fps > 0:
         raise ValueError(f"fps: expected > 0, got {fps!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "skeleton": skel.name, "fps": fps,
         "joint_names": list(JOINT_NAMES.get(skel.name, ())), "parents": list(skel.parents),
         "text": text, "frames": np.round(arr, 6).tolist(),
     }
-    path.write_text(json.dumps(doc))
-    return path
+    return fs.write_text(path, json.dumps(doc))

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tcat2m_jax import fs
+
 __all__ = ["write_glb", "write_obj"]
 
 
@@ -28,12 +30,9 @@ def write_obj(path, verts, faces) -> Path:
     if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
         raise ValueError(f"verts [V, 3] and faces [F, 3] expected, got {verts.shape}, "
                          f"{faces.shape}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return fs.write_text(path, "\n".join(lines) + "\n")
 
 
 class _Buffer:
@@ -133,9 +132,6 @@ def write_glb(path, *, rest_verts, faces, weights, parents, rest_joints, rotatio
     path = Path(path)
     if path.suffix.lower() != ".glb":
         raise ValueError(f"path: expected a .glb file name, got {str(path)!r}")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:
-        f.write(struct.pack("<III", 0x46546C67, 2, total))
-        f.write(struct.pack("<II", len(text), 0x4E4F534A) + text)
-        f.write(struct.pack("<II", len(buf.data), 0x004E4942) + bytes(buf.data))
-    return path
+    return fs.write_bytes(path, struct.pack("<III", 0x46546C67, 2, total)
+                          + struct.pack("<II", len(text), 0x4E4F534A) + text
+                          + struct.pack("<II", len(buf.data), 0x004E4942) + bytes(buf.data))

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.motion.skeleton import get_skeleton
 
 __all__ = ["FORMATS", "export_files", "export_motion", "parse_formats"]
@@ -98,9 +99,9 @@ def export_motion(stem, *, joints, formats, skeleton="humanml3d", fps: float = 2
         entry["feet_cleaned"], entry["root_follows_feet"] = True, not keep_root
     if "npy" in formats:
         if features is not None:
-            np.save(f"{stem}.npy", np.asarray(features, np.float32))
+            fs.save_npy(f"{stem}.npy", np.asarray(features, np.float32))
             entry["features"] = f"{stem}.npy"
-        np.save(f"{stem}_joints.npy", joints)
+        fs.save_npy(f"{stem}_joints.npy", joints)
         entry["joints"] = f"{stem}_joints.npy"
     if "bvh" in formats:
         from tcat2m_jax.io.bvh import write_bvh
@@ -143,7 +144,7 @@ def _write_meshes(stem: Path, fit, betas, model, joints, fps, meshes: bool) -> d
     out = {"body_joint_error_m": err}
     if not meshes:
         return out
-    folder = Path(f"{stem}_mesh")
+    folder = fs.make_dir(f"{stem}_mesh")
     for t, v in enumerate(np.asarray(verts)):
         write_obj(folder / f"frame_{t:04d}.obj", v, model.faces)
     rest = np.asarray(rest_joints(model, betas))

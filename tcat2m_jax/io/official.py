@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax import fs
 from tcat2m_jax.formats.torch_zip import CheckpointError, read_torch_file, tensors_of
 from tcat2m_jax.io.official_config import (
     CLIP_DIM,
@@ -365,8 +366,8 @@ def _write_run(out: Path, config, res_config, vq_model, books, built, mean, std,
     final, out = out, out.parent / f".{out.name}.importing"
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
-    (out / "config.json").write_text(json.dumps(json.loads(json.dumps(run_config_dict(config))),
-                                                indent=2, sort_keys=True) + "\n")
+    fs.write_text(out / "config.json", json.dumps(json.loads(json.dumps(run_config_dict(config))),
+                                                  indent=2, sort_keys=True) + "\n")
     _, params, model_state = split_model(vq_model)
     step = int(report["modules"]["vq"].get("total_it", 0)) % 2 ** 31
     export_vq(out, params=params, model_state=model_state, codebooks=ema_from_codebooks(books),
@@ -377,15 +378,15 @@ def _write_run(out: Path, config, res_config, vq_model, books, built, mean, std,
         export_stage(out, stage, params=params, model_state=model_state, step=it, config=cfg,
                      text_dim=CLIP_DIM)
     (out / "meta").mkdir(exist_ok=True)
-    np.save(out / "meta" / "mean.npy", mean)
-    np.save(out / "meta" / "std.npy", std)
-    (out / "config.py").write_text(
+    fs.save_npy(out / "meta" / "mean.npy", mean)
+    fs.save_npy(out / "meta" / "std.npy", std)
+    fs.write_text(out / "config.py",
         '"""`get_config()` of this imported run (tcat2m train-* --config RUN/config.py)."""\n\n'
         "import json\nfrom pathlib import Path\n\nfrom tcat2m_jax.config import Config\n\n\n"
         "def get_config() -> Config:\n"
         '    return Config.from_dict(json.loads((Path(__file__).parent / "config.json")'
         ".read_text()))\n")
-    (out / "import.json").write_text(json.dumps(report, indent=2) + "\n")
+    fs.write_text(out / "import.json", json.dumps(report, indent=2) + "\n")
     if final.exists():  # --overwrite: the old run goes only once the new one is complete
         shutil.rmtree(final)
     out.rename(final)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from tcat2m_jax import fs
 from tcat2m_jax.motion.skeleton import get_skeleton
 
 __all__ = ["render_animation", "render_frames", "render_strip"]
@@ -160,11 +161,11 @@ def render_animation(joints, path, *, fps: float = 20.0, skeleton="humanml3d",
     if not fps > 0:
         raise ValueError(f"fps: expected > 0, got {fps!r}")
     frames = render_frames(joints, skeleton=skeleton, size=size, title=title)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".gif":
         images = [Image.fromarray(f) for f in frames]
-        images[0].save(path, save_all=True, append_images=images[1:],
-                       duration=max(10, int(round(1000.0 / fps))), loop=0, optimize=False)
+        with fs.replacing(path) as tmp:
+            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                           duration=max(10, int(round(1000.0 / fps))), loop=0, optimize=False)
     else:
         try:
             import imageio.v2 as imageio
@@ -175,8 +176,9 @@ def render_animation(joints, path, *, fps: float = 20.0, skeleton="humanml3d",
                 "or write a .gif"
             ) from e
         # H.264 wants even sizes; macro_block_size=1 keeps the frame size as given.
-        with imageio.get_writer(path, fps=fps, codec="libx264", quality=7,
-                                macro_block_size=1, pixelformat="yuv420p") as writer:
+        with fs.replacing(path) as tmp, imageio.get_writer(
+                tmp, format="FFMPEG", fps=fps, codec="libx264", quality=7,
+                macro_block_size=1, pixelformat="yuv420p") as writer:
             for f in frames:
                 writer.append_data(f)
     return path
@@ -194,6 +196,7 @@ def render_strip(joints, path, *, count: int = 5, skeleton="humanml3d",
         raise ValueError(f"count: expected an integer >= 1, got {count!r}")
     frames = render_frames(joints, skeleton=skeleton, size=size, title=title)
     picked = np.unique(np.linspace(0, len(frames) - 1, count).round().astype(int))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(np.concatenate([frames[i] for i in picked], axis=1)).save(path)
+    with fs.replacing(path) as tmp:
+        Image.fromarray(np.concatenate([frames[i] for i in picked], axis=1)).save(tmp,
+                                                                                format="PNG")
     return path

@@ -43,6 +43,7 @@ import jax
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax import fs
 from tcat2m_jax.config import Config, read_config_json
 from tcat2m_jax.io.final_dir import restore_final, save_final_state, write_final
 from tcat2m_jax.nn.model_state import merge_model, split_model
@@ -106,9 +107,7 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
                 "same config or choose a new --workdir")
         if old == new:
             return
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(new, indent=2, sort_keys=True) + "\n")
-    tmp.replace(path)
+    fs.write_text(path, json.dumps(new, indent=2, sort_keys=True) + "\n")
 
 
 def _sections(d: dict[str, Any], sections: Iterable[str]) -> dict[str, Any]:
@@ -190,9 +189,7 @@ def _write_json(path: Path, value: dict[str, Any]) -> None:
     text = json.dumps(value, indent=2, sort_keys=True) + "\n"
     if path.is_file() and path.read_text() == text:
         return
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    fs.write_text(path, text)
 
 
 def config_differences(a: dict[str, Any], b: dict[str, Any], *, ignore: Sequence[str] = (),
@@ -274,9 +271,9 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
 
 def _write_stage_files(final: Path, tree: Any, config: Config, extra: dict[str, Any]) -> None:
     save_final_state(final / "state", tree)
-    (final / "config.json").write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
+    fs.write_text(final / "config.json", json.dumps(config.to_dict(), indent=2, sort_keys=True))
     for name, value in extra.items():
-        (final / name).write_text(json.dumps(value))
+        fs.write_text(fs.inside(final, name, what="stage file"), json.dumps(value))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -447,9 +444,9 @@ def export_evaluator(workdir: str | Path, *, params, step: int, config: Config, 
 
     def write(directory: Path) -> None:
         save_final_state(directory / "state", {"params": params})
-        np.save(directory / "mean.npy", np.asarray(mean, np.float32))
-        np.save(directory / "std.npy", np.asarray(std, np.float32))
-        (directory / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+        fs.save_npy(directory / "mean.npy", np.asarray(mean, np.float32))
+        fs.save_npy(directory / "std.npy", np.asarray(std, np.float32))
+        fs.write_text(directory / "meta.json", json.dumps(meta, indent=2, sort_keys=True))
 
     return write_final(evaluator_final_dir(workdir), write)
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tcat2m_jax import fs
+
 __all__ = ["AMASS_POSE_JOINTS", "read_smpl_npz", "write_smpl_npz"]
 
 AMASS_POSE_JOINTS = 52
@@ -39,10 +41,8 @@ def write_smpl_npz(path, poses, trans, *, betas, fps: float,
         raise ValueError(f"path: expected a .npz file name, got {str(path)!r}")
     flat = np.zeros((len(poses), max(AMASS_POSE_JOINTS, poses.shape[1]) * 3))
     flat[:, : poses.shape[1] * 3] = poses.reshape(len(poses), -1)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, poses=flat, trans=trans, betas=np.asarray(betas, dtype=np.float64),
-             mocap_framerate=np.float64(fps), gender=np.str_(gender))
-    return path
+    return fs.save_npz(path, poses=flat, trans=trans, betas=np.asarray(betas, dtype=np.float64),
+                       mocap_framerate=np.float64(fps), gender=np.str_(gender))
 
 
 def read_smpl_npz(path) -> dict:

@@ -28,11 +28,13 @@ def _say(line: str) -> None:
 
 def serve(run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8000,
           allow_remote: bool = False, warmup: bool = True, max_queue: int = 16,
-          limits: Limits | None = None, log: Callable[[str], None] = _say) -> int:
+          limits: Limits | None = None, allowed_hosts: tuple[str, ...] = (),
+          log: Callable[[str], None] = _say) -> int:
     """Load the run, bind, compile the common programs, serve until SIGINT/SIGTERM.
 
     ValueError before anything is loaded for a non-loopback `host` without `allow_remote`.
-    Returns the signal number that stopped the server."""
+    `allowed_hosts`: names a request's `Host` header may carry besides the loopback ones
+    (docs/serve.md). Returns the signal number that stopped the server."""
     from tcat2m_jax.pipeline import load
 
     if not allow_remote and not is_loopback(host):
@@ -44,7 +46,8 @@ def serve(run_dir: str | Path, *, host: str = "127.0.0.1", port: int = 8000,
     run_dir = Path(run_dir)
     log(f"[tcat2m serve] loading {run_dir} ...")
     service = Service(load(run_dir), limits=limits, run_name=str(run_dir))
-    app = App(service, max_queue=max_queue, allow_remote=allow_remote, log=log)
+    app = App(service, max_queue=max_queue, allow_remote=allow_remote,
+              allowed_hosts=allowed_hosts, log=log)
     try:
         server = make_server(app, host, port)
     except BaseException:

@@ -37,6 +37,7 @@ from tcat2m_jax.serve.validation import (
     RequestError,
     check_edit,
     check_generate,
+    host_allowed,
     parse_json_body,
 )
 from tcat2m_jax.serve.worker import Busy, ModelWorker
@@ -54,7 +55,7 @@ STATIC = {
     "three.LICENSE.txt": (PACKAGE / "assets" / "three.LICENSE.txt", "text/plain; charset=utf-8"),
 }
 DOWNLOAD = re.compile(r"/api/motions/([0-9a-f]{16})/(\d{1,4})\.([a-z.0-9]{1,16})")
-LOOPBACK_NAMES = ("localhost", "127.0.0.1", "::1")
+READ_TIMEOUT = 10.0  # seconds a client may take to send a request line, headers or a body
 
 
 @dataclass
@@ -93,11 +94,18 @@ class App:
 
     def __init__(self, service: Service, *, max_queue: int = 16,
                  request_timeout: float = 600.0, allow_remote: bool = False,
+                 allowed_hosts: tuple[str, ...] = (), read_timeout: float = READ_TIMEOUT,
                  log: Callable[[str], None] | None = None):
         self.service = service
         self.worker = ModelWorker(max_queue)
         self.request_timeout = request_timeout
+        self.read_timeout = read_timeout
         self.allow_remote = allow_remote
+        self.allowed_hosts = tuple(allowed_hosts)
+        # Requests with a body (the model's work) in flight, being read or waiting: at most
+        # one per queue place and the running job, so slow clients count against the queue.
+        self.max_bodies = max_queue + 1
+        self._bodies = 0
         self.log = log if log is not None else (lambda line: print(line, file=sys.stderr,
                                                                    flush=True))
         self._static = {name: (path.read_bytes(), kind) for name, (path, kind) in STATIC.items()}
@@ -108,6 +116,18 @@ class App:
     def begin(self) -> None:
         with self._idle:
             self._inflight += 1
+
+    def admit_body(self) -> bool:
+        """Take a place for a request with a body (False: all `max_bodies` are taken)."""
+        with self._idle:
+            if self._bodies >= self.max_bodies:
+                return False
+            self._bodies += 1
+            return True
+
+    def release_body(self) -> None:
+        with self._idle:
+            self._bodies -= 1
 
     def end(self) -> None:
         with self._idle:
@@ -141,14 +161,16 @@ class App:
 
     def _check_host(self, host: str | None) -> None:
         """Without --allow-remote, only requests addressed to a loopback name are answered: a
-        web page elsewhere cannot reach this server through a DNS name that points here."""
+        web page elsewhere cannot reach this server through a DNS name that points here
+        (`validation.host_allowed`: 127.0.0.0/8, ::1, localhost, --allow-host names)."""
         if self.allow_remote:
             return
-        name = urlsplit(f"//{host or ''}").hostname or ""
-        if name not in LOOPBACK_NAMES and not name.startswith("127."):
-            raise RequestError(403, f"Host: {host!r} is not a loopback name; this server "
-                                    "answers only localhost (start it with --allow-remote to "
-                                    "serve other names)")
+        if not host_allowed(host, self.allowed_hosts):
+            shown = host if host is None or len(host) <= 100 else host[:100] + "..."
+            raise RequestError(403, f"Host: {shown!r} is not a loopback name; this server "
+                                    "answers only localhost, 127.0.0.0/8 and [::1] (start it "
+                                    "with --allow-host NAME or --allow-remote to serve other "
+                                    "names)")
 
     @staticmethod
     def _method(method: str, allowed: tuple[str, ...]) -> None:
@@ -215,14 +237,25 @@ class Handler(BaseHTTPRequestHandler):
     def _serve(self, with_body: bool) -> None:
         t0 = time.perf_counter()
         self.app.begin()
+        admitted = False
         try:
-            body = self._read_body() if with_body else None
-            if isinstance(body, Response):
-                response = body
+            if with_body:
+                admitted = self.app.admit_body()
+            if with_body and not admitted:
+                self.close_connection = True  # the body is not read
+                response = error_response(
+                    503, f"the server is busy: {self.app.max_bodies} requests are being sent "
+                         "or wait for the model; retry", {"Retry-After": "1"})
             else:
-                response = self.app.handle(self.command, self.path, self.headers, body)
+                body = self._read_body() if with_body else None
+                if isinstance(body, Response):
+                    response = body
+                else:
+                    response = self.app.handle(self.command, self.path, self.headers, body)
             self._send(response, t0)
         finally:
+            if admitted:
+                self.app.release_body()
             self.app.end()
 
     def _read_body(self) -> bytes | Response:
@@ -237,7 +270,17 @@ class Handler(BaseHTTPRequestHandler):
         if int(length) > limit:
             self.close_connection = True  # the body is not read
             return error_response(413, f"body: {int(length)} bytes, at most {limit}")
-        return self.rfile.read(int(length))
+        try:
+            body = self.rfile.read(int(length))
+        except TimeoutError:
+            self.close_connection = True
+            return error_response(408, f"body: not received within {self.app.read_timeout:g} s "
+                                       f"(Content-Length {int(length)})")
+        if len(body) != int(length):  # the client closed early
+            self.close_connection = True
+            return error_response(400, f"body: {len(body)} of the {int(length)} bytes of "
+                                       "Content-Length received")
+        return body
 
     def _send(self, response: Response, t0: float) -> None:
         self.send_response(response.status)
@@ -250,9 +293,16 @@ class Handler(BaseHTTPRequestHandler):
             self.send_header(key, value)
         if self.close_connection:
             self.send_header("Connection", "close")
-        self.end_headers()
-        if self.command != "HEAD":
-            self.wfile.write(response.body)
+        try:
+            self.end_headers()
+            if self.command != "HEAD":
+                self.wfile.write(response.body)
+        except (BrokenPipeError, ConnectionResetError, TimeoutError) as e:
+            self.close_connection = True  # the client left: nothing to answer, no traceback
+            self.app.log(f"[tcat2m serve] {self.client_address[0]} {self.command} "
+                         f"{urlsplit(self.path).path} {response.status}: not sent, the client "
+                         f"went away ({type(e).__name__})")
+            return
         self.app.log(f"[tcat2m serve] {self.client_address[0]} {self.command} "
                      f"{urlsplit(self.path).path} {response.status} "
                      f"{time.perf_counter() - t0:.3f} s")
@@ -279,13 +329,27 @@ class Handler(BaseHTTPRequestHandler):
 class Server(ThreadingHTTPServer):
     daemon_threads = True  # a hanging client never blocks the shutdown
     allow_reuse_address = True
+    log: Callable[[str], None] = staticmethod(lambda line: print(line, file=sys.stderr))
+
+    def handle_error(self, request, client_address):
+        """A connection that failed outside a request (reset, timed out): one line, no
+        traceback; anything else is a bug and keeps its traceback."""
+        error = sys.exc_info()[1]
+        if isinstance(error, OSError):
+            self.log(f"[tcat2m serve] {client_address[0]}: connection dropped "
+                     f"({type(error).__name__}: {error})")
+        else:
+            super().handle_error(request, client_address)
 
 
 def make_server(app: App, host: str = "127.0.0.1", port: int = 8000) -> Server:
     """Bind `host:port` (port 0: a free one; `server.server_address` says which)."""
-    handler = type("BoundHandler", (Handler,), {"app": app})
+    # `timeout`: StreamRequestHandler puts it on the socket, so a client that stops sending
+    # (a request line, headers or a body) frees its thread after `app.read_timeout` seconds.
+    handler = type("BoundHandler", (Handler,), {"app": app, "timeout": app.read_timeout})
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    server_class = type("BoundServer", (Server,), {"address_family": family})
+    server_class = type("BoundServer", (Server,), {"address_family": family,
+                                                   "log": staticmethod(app.log)})
     return server_class((host, port), handler)
 
 

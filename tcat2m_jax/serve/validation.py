@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import ipaddress
 import json
 import math
 import re
@@ -91,9 +92,54 @@ def parse_json_body(body: bytes, content_type: str | None) -> dict:
         raise RequestError(400, "body: expected UTF-8 encoded JSON") from None
     except json.JSONDecodeError as e:
         raise RequestError(400, f"body: invalid JSON ({e})") from None
+    except RecursionError:
+        raise RequestError(400, "body: JSON nested too deeply") from None
+    except ValueError as e:  # an integer of more digits than Python converts (4300)
+        raise RequestError(400, f"body: invalid JSON ({' '.join(str(e).split()[:12])})") \
+            from None
     if not isinstance(doc, dict):
         raise RequestError(400, f"body: expected a JSON object, got {type(doc).__name__}")
     return doc
+
+
+def host_allowed(host: str | None, allowed_names=()) -> bool:
+    """Whether a request's `Host` header names this machine's loopback: an IP literal in
+    127.0.0.0/8 or ::1 (`[::1]`), `localhost`, or one of `allowed_names` (case-insensitive),
+    with an optional numeric port. Anything else, a name that merely starts with `127.`
+    (`127.0.0.1.evil.example`, a DNS-rebinding name) included, is refused."""
+    if not host or len(host) > 255 or any(c.isspace() or c in "/\\@?#" for c in host):
+        return False
+    name, port = host, ""
+    if host.startswith("["):  # [IPv6]:port
+        end = host.find("]")
+        if end < 0:
+            return False
+        name, rest = host[1:end], host[end + 1:]
+        if rest and not rest.startswith(":"):
+            return False
+        port = rest[1:]
+        try:
+            return _port_ok(port) and ipaddress.IPv6Address(name).is_loopback
+        except ValueError:
+            return False
+    if host.count(":") == 1:
+        name, port = host.split(":")
+    elif ":" in host:  # a bare IPv6 literal is not a valid Host
+        return False
+    if not _port_ok(port):
+        return False
+    name = name.lower()
+    if name == "localhost" or name in {n.lower() for n in allowed_names}:
+        return True
+    try:
+        return ipaddress.IPv4Address(name).is_loopback
+    except ValueError:
+        return False
+
+
+def _port_ok(port: str) -> bool:
+    return port == "" or (port.isascii() and port.isdigit() and len(port) <= 5
+                          and int(port) <= 65535)
 
 
 def _only(doc: dict, allowed: tuple[str, ...]) -> None:
@@ -275,4 +321,4 @@ def decode_array(value, name: str) -> np.ndarray:
 
 __all__ = ["ENCODINGS", "MAX_SEED", "EditRequest", "GenerateRequest", "Limits", "RequestError",
            "check_edit", "check_generate", "check_motion_ref", "decode_array", "encode_array",
-           "parse_json_body"]
+           "host_allowed", "parse_json_body"]

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax import fs
 from tcat2m_jax.config import Config
 from tcat2m_jax.eval import metrics
 from tcat2m_jax.eval.protocol import motion_embeddings_jit
@@ -109,7 +110,7 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
             export(state, best_path)
             best = {"step": int(step), "fid": float(fid),
                     "evaluator": evaluator_run.identity}
-            (best_path / BEST_FILE).write_text(json.dumps(best, indent=2))
+            fs.write_text(best_path / BEST_FILE, json.dumps(best, indent=2))
         return {"fid": float(fid), "best_fid": float(best["fid"])}
 
     return eval_fn

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from tcat2m_jax import fs
 from tcat2m_jax.train.logging import read_jsonl
 
 # A stage's log: W/<stage>/metrics.jsonl; the evaluator trains in two phases, each its own log.
@@ -105,10 +106,8 @@ def plot_stage(metrics_path: Path, out_path: Path, *, title: str) -> Path | None
     for i, (name, steps, values) in enumerate(panels):
         _draw_panel(draw, (i % COLUMNS) * PANEL_W, 28 + (i // COLUMNS) * PANEL_H, name, steps,
                     values, font, step_range=step_range)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(out_path.name + ".tmp")
-    image.save(tmp, format="PNG")
-    tmp.replace(out_path)
+    with fs.replacing(out_path) as tmp:
+        image.save(tmp, format="PNG")
     return out_path
 
 

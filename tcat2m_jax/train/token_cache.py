@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from tcat2m_jax import fs
 from tcat2m_jax.data.sampler import step_rng
 
 _STREAM_PERM = 11
@@ -81,11 +82,9 @@ class TokenSet:
             yield self._gather(indices, self.caption_start[indices])
 
     def save(self, path: Path) -> None:
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, codes=self.codes, lengths=self.lengths, frames=self.frames,
-                 category=self.category, caption_start=self.caption_start,
-                 caption_count=self.caption_count, text=self.text)
-        tmp.replace(path)
+        fs.save_npz(path, codes=self.codes, lengths=self.lengths, frames=self.frames,
+                    category=self.category, caption_start=self.caption_start,
+                    caption_count=self.caption_count, text=self.text)
 
     @classmethod
     def load(cls, path: Path) -> TokenSet:
@@ -144,7 +143,7 @@ def cached_token_set(cache_dir: Path, split: str, dataset, vq_model, codebook, t
     path.parent.mkdir(parents=True, exist_ok=True)
     tokens = build_token_set(dataset, vq_model, codebook, text_cache)
     tokens.save(path)
-    (path.with_suffix(".json")).write_text(json.dumps(
+    fs.write_text(path.with_suffix(".json"), json.dumps(
         {"split": split, "clips": len(tokens), "vq": vq_identity,
          "text_encoder": text_cache.encoder.identity}, indent=2))
     return tokens

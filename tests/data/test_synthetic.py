@@ -304,13 +304,17 @@ def test_turning_clips_match_up_to_the_heading_sign_flip(dataset, category, seed
     assert _rigid_xz_error(clip.joints[:stop], joints[:stop]) < 1e-4
 
 
-def test_writing_is_deterministic_and_replaces_an_earlier_dataset(tmp_path):
+def test_writing_is_deterministic_and_replaces_an_earlier_dataset_when_asked(tmp_path):
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
 
     cats = ("walk", "wave")
     a = write_synthetic_dataset(tmp_path / "a", clips_per_category=1, seed=5, categories=cats)
     write_synthetic_dataset(tmp_path / "b", clips_per_category=3, seed=5, categories=cats)
-    b = write_synthetic_dataset(tmp_path / "b", clips_per_category=1, seed=5, categories=cats)
+    with pytest.raises(FileExistsError, match="holds a synthetic dataset already; pass "
+                                              "--overwrite"):
+        write_synthetic_dataset(tmp_path / "b", clips_per_category=1, seed=5, categories=cats)
+    b = write_synthetic_dataset(tmp_path / "b", clips_per_category=1, seed=5, categories=cats,
+                                overwrite=True)
     assert a["clips"] == b["clips"] == 2 and a["frames"] == b["frames"]
     assert set(a) >= {"path", "clips", "frames", "categories", "seconds", "splits"}
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*")
