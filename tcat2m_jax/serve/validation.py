@@ -87,7 +87,7 @@ def parse_json_body(body: bytes, content_type: str | None) -> dict:
         raise RequestError(415, f"Content-Type: expected application/json, got "
                                 f"{content_type or 'none'}")
     try:
-        doc = json.loads(body.decode("utf-8"))
+        doc = json.loads(body.decode("utf-8"), parse_constant=_no_constant)
     except UnicodeDecodeError:
         raise RequestError(400, "body: expected UTF-8 encoded JSON") from None
     except json.JSONDecodeError as e:
@@ -100,6 +100,10 @@ def parse_json_body(body: bytes, content_type: str | None) -> dict:
     if not isinstance(doc, dict):
         raise RequestError(400, f"body: expected a JSON object, got {type(doc).__name__}")
     return doc
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
 
 
 def host_allowed(host: str | None, allowed_names=()) -> bool:
@@ -118,12 +122,16 @@ def host_allowed(host: str | None, allowed_names=()) -> bool:
         if rest and not rest.startswith(":"):
             return False
         port = rest[1:]
+        if rest == ":":
+            return False
         try:
             return _port_ok(port) and ipaddress.IPv6Address(name).is_loopback
         except ValueError:
             return False
     if host.count(":") == 1:
         name, port = host.split(":")
+        if not port:
+            return False
     elif ":" in host:  # a bare IPv6 literal is not a valid Host
         return False
     if not _port_ok(port):
