@@ -52,6 +52,20 @@ def _host_name(text: str) -> str:
     return text
 
 
+def _bounded_int(name: str, lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer in [{lo}, {hi}], got "
+                                             f"{value}")
+        return value
+
+    return parse
+
+
 def _print_json(obj) -> None:
     print(json.dumps(obj, indent=2, default=str))
 
@@ -114,8 +128,27 @@ def _init_distributed(args: argparse.Namespace) -> None:
         return
     import jax
 
-    jax.distributed.initialize(coordinator_address=args.coordinator,
-                               num_processes=args.num_processes, process_id=args.process_id)
+    timeout = args.coordinator_timeout
+    if args.coordinator is not None:
+        host, port = checks.coordinator(args.coordinator)
+        if args.num_processes is None or args.process_id is None:
+            raise CLIError("--coordinator: needs --num-processes and --process-id")
+        if not 0 <= args.process_id < args.num_processes:
+            raise CLIError(f"--process-id: expected an integer in [0, {args.num_processes}) "
+                           f"(--num-processes), got {args.process_id}")
+        print(f"[tcat2m] process {args.process_id} of {args.num_processes}: joining the "
+              f"coordinator {args.coordinator} (waiting at most {timeout} s)", file=sys.stderr,
+              flush=True)
+        if args.process_id != 0:  # JAX aborts the process when it cannot connect: look first
+            checks.wait_for_coordinator(host, port, timeout, flag="--coordinator")
+    try:
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id,
+                                   initialization_timeout=timeout)
+    except ValueError as e:  # e.g. no coordinator given and no cluster detected
+        raise CLIError(f"--distributed: {e} (pass --coordinator HOST:PORT, --num-processes and "
+                       "--process-id, or run under Cloud TPU / SLURM / Open MPI, which JAX "
+                       "detects)") from None
 
 
 def _load_config(args: argparse.Namespace):
@@ -240,17 +273,29 @@ def cmd_train_length(args: argparse.Namespace) -> int:
 
 def _prompts(args: argparse.Namespace) -> list[str]:
     prompts = list(args.prompt or [])
+    from tcat2m_jax import fs
+    from tcat2m_jax.config import check_prompt
+
+    where = [f"prompt {i}" for i in range(len(prompts))]
     if args.prompts is not None:
-        if not args.prompts.is_file():
+        if not fs.taken(args.prompts):
             raise CLIError(f"--prompts {args.prompts}: file not found")
-        lines = [ln.strip() for ln in args.prompts.read_text().splitlines()]
-        prompts += [ln for ln in lines if ln and not ln.startswith("#")]
+        text = fs.read_small_text(args.prompts, what="--prompts", limit=PROMPTS_FILE_LIMIT)
+        for number, line in enumerate(text.splitlines(), start=1):
+            if line.strip() and not line.strip().startswith("#"):
+                prompts.append(line.strip())
+                where.append(f"--prompts {args.prompts}:{number}")
     if not prompts:
         raise CLIError("expected a prompt (positional) or --prompts FILE with one per line")
-    for i, p in enumerate(prompts):
-        if not p.strip():
-            raise CLIError(f"prompt {i}: empty prompt")
+    for name, p in zip(where, prompts, strict=True):
+        try:
+            check_prompt(p, name=name)
+        except ValueError as e:
+            raise CLIError(str(e)) from None
     return prompts
+
+
+PROMPTS_FILE_LIMIT = 1024 * 1024  # bytes of a --prompts file
 
 
 def _load_pipeline(run: Path):
@@ -298,8 +343,12 @@ def cmd_edit(args: argparse.Namespace) -> int:
     if not 0 <= args.start < args.end <= len(features):
         raise CLIError(f"--start/--end: expected 0 <= start < end <= {len(features)} (the "
                        f"frames of MOTION), got {args.start}, {args.end}")
-    if not args.prompt.strip():
-        raise CLIError("PROMPT: empty prompt")
+    from tcat2m_jax.config import check_prompt
+
+    try:
+        check_prompt(args.prompt, name="PROMPT")
+    except ValueError as e:
+        raise CLIError(str(e)) from None
     settings = _generation_sets(args, config) | checks.generation_settings(args, config)
     checks.bundle(args.out, [args.prompt], prefix="edit", render=not args.no_render,
                   overwrite=args.overwrite, formats=args.export)
@@ -561,7 +610,7 @@ def build_parser() -> argparse.ArgumentParser:
                                              "layout dataset (features, joints, Mean/Std)")
     p.add_argument("src", type=Path, help="folder of .bvh files (and ID.txt captions)")
     p.add_argument("--out", type=Path, required=True, help="output dataset directory")
-    p.add_argument("--fps", type=checks.finite_float, default=20.0, help="resample to (20)")
+    p.add_argument("--fps", type=checks.fps, default=20.0, help="resample to (20)")
     p.add_argument("--scale", type=checks.finite_float, default=None,
                    help="metres per file unit (default: from the figure's height)")
     p.add_argument("--overwrite", action="store_true",
@@ -575,7 +624,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated: " + ",".join(_FORMATS))
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--skeleton", default="humanml3d", help="humanml3d (default) or kit")
-    p.add_argument("--fps", type=checks.finite_float, default=None,
+    p.add_argument("--fps", type=checks.fps, default=None,
                    help="frames per second (default: the skeleton's)")
     p.add_argument("--body-model", type=Path, default=None,
                    help="SMPL / SMPL-H / SMPL-X model .npz (needed for mesh)")
@@ -606,6 +655,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "from --coordinator/--num-processes/--process-id, or detected on "
                             "Cloud TPU / SLURM)")
         p.add_argument("--coordinator", default=None, help="host:port of process 0")
+        p.add_argument("--coordinator-timeout", type=_bounded_int("--coordinator-timeout", 1,
+                                                                  86400),
+                       default=300, help="seconds to wait for the coordinator and the other "
+                                         "processes (300)")
         p.add_argument("--num-processes", type=_positive_int("--num-processes"), default=None,
                        help="number of processes of a multi-host run")
         p.add_argument("--process-id", type=int, default=None,
@@ -751,10 +804,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("joints", type=Path, help=".npy of joints [T, J, 3] or features [T, 12J-1]")
     p.add_argument("--out", type=Path, required=True,
                    help="anim.gif, anim.mp4 (the video extra) or frames.png")
-    p.add_argument("--fps", type=float, default=20.0, help="frames per second (KIT 12.5)")
+    p.add_argument("--fps", type=checks.fps, default=20.0, help="frames per second (KIT 12.5)")
     p.add_argument("--skeleton", default="humanml3d", help="humanml3d or kit")
     p.add_argument("--title", default=None, help="caption drawn on every frame")
-    p.add_argument("--size", type=_positive_int("--size"), default=480, help="pixels (square)")
+    p.add_argument("--size", type=_bounded_int("--size", 16, 4096), default=480,
+                   help="pixels (square, 16-4096)")
     p.add_argument("--frames", type=_positive_int("--frames"), default=5,
                    help="with a .png --out: how many evenly spaced frames, side by side")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
@@ -853,7 +907,8 @@ def cmd_export(args: argparse.Namespace) -> int:
     check_outputs(export_files(stem, args.to, features=features is not None), name="--out",
                   overwrite=args.overwrite, root=out)
     entry = export_motion(stem, joints=data, features=features, formats=args.to,
-                          skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
+                          skeleton=skeleton, fps=skeleton.fps if args.fps is None else args.fps,
+                          body_model=body,
                           clean_feet=not args.no_clean_feet, keep_root=args.keep_root)
     _print_json(entry)
     return 0

@@ -14,7 +14,14 @@ import math
 from collections.abc import Sequence
 from pathlib import Path
 
-from tcat2m_jax.config import MAX_SEED, Config, DataConfig, check_seed, read_config_json
+from tcat2m_jax.config import (
+    MAX_SEED,
+    Config,
+    DataConfig,
+    check_fps,
+    check_seed,
+    read_config_json,
+)
 
 
 class CLIError(Exception):
@@ -48,6 +55,14 @@ def seed(text: str) -> int:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer in [0, {MAX_SEED}], got "
                                          f"{text!r}") from None
+
+
+def fps(text: str) -> float:
+    """`--fps` (argparse names the flag): frames per second in (0, MAX_FPS]."""
+    try:
+        return check_fps(_finite(text, "number of frames per second"), name="value")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("value: ")) from None
 
 
 def finite_float(text: str) -> float:
@@ -104,11 +119,13 @@ def input_dir(path: Path, flag: str, *, hint: str = "") -> Path:
 
 def float_array(path: Path, flag: str):
     """The `.npy` array of real floats in `path` (`data.arrays.read_float_array`)."""
-    from tcat2m_jax.data.arrays import read_float_array
+    from tcat2m_jax.data.arrays import check_magnitude, read_float_array
 
     input_file(path, flag, suffixes=(".npy",))
     try:
-        return read_float_array(path, what=flag)
+        value = read_float_array(path, what=flag)
+        check_magnitude(value, path, what=flag)
+        return value
     except ValueError as e:
         raise CLIError(str(e)) from None
 
@@ -144,6 +161,38 @@ def lengths(values: Sequence[float] | None, count: int, data: DataConfig, *,
         except ValueError as e:
             raise CLIError(str(e)) from None
     return values
+
+
+def coordinator(text: str) -> tuple[str, int]:
+    """`--coordinator HOST:PORT` -> (host, port); CLIError naming the flag otherwise."""
+    host, sep, port = text.rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        raise CLIError(f"--coordinator {text!r}: expected HOST:PORT (e.g. 10.0.0.1:1234)")
+    return host, int(port)
+
+
+def wait_for_coordinator(host: str, port: int, timeout: float, *, flag: str) -> None:
+    """Return once a TCP connection to `host:port` opens; CLIError naming the address after
+    `timeout` seconds of refused or unanswered tries."""
+    import socket
+    import time
+
+    deadline = time.monotonic() + timeout
+    last: OSError | None = None
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            break
+        try:
+            with socket.create_connection((host, port), timeout=min(left, 5.0)):
+                return
+        except OSError as e:
+            last = e
+            time.sleep(min(0.5, max(0.0, deadline - time.monotonic())))
+    reason = f" ({last.strerror or last})" if last is not None else ""
+    raise CLIError(f"{flag} {host}:{port}: not reachable within {timeout:g} s{reason}; is "
+                   "process 0 running there, and the port open?")
 
 
 # ---------------------------------------------------------------------------------------------

@@ -268,6 +268,11 @@ class TransformerTrainConfig:
         check_optimizer_fields(self, "transformer_train")
 
 
+MAX_TIME_STEPS = 1000  # MaskGIT iterations: more than the 49 tokens of a motion buy nothing
+MAX_GUIDANCE = 100.0  # |cond_scale|: the paper uses 2-5, serve allows [0, 20]
+MAX_TEMPERATURE = 100.0
+
+
 @dataclass(frozen=True, kw_only=True)
 class GenerationConfig:
     steps: int = 10
@@ -280,10 +285,17 @@ class GenerationConfig:
     gumbel_sample: bool = True
 
     def __post_init__(self):
-        _check(self.steps >= 1, "generation", "steps", ">= 1", self.steps)
+        # Upper bounds: past them a value is a typo, and a huge guidance scale overflows the
+        # logits to inf (1e308) while a motion would still be written.
+        _check(1 <= self.steps <= MAX_TIME_STEPS, "generation", "steps",
+               f"in [1, {MAX_TIME_STEPS}]", self.steps)
         _check(0.0 <= self.topk_ratio < 1.0, "generation", "topk_ratio", "in [0, 1)",
                self.topk_ratio)
-        _check(self.temperature >= 0, "generation", "temperature", ">= 0", self.temperature)
+        _check(0 <= self.temperature <= MAX_TEMPERATURE, "generation", "temperature",
+               f"in [0, {MAX_TEMPERATURE:g}]", self.temperature)
+        for name in ("cond_scale", "res_cond_scale"):
+            _check(-MAX_GUIDANCE <= getattr(self, name) <= MAX_GUIDANCE, "generation", name,
+                   f"in [-{MAX_GUIDANCE:g}, {MAX_GUIDANCE:g}]", getattr(self, name))
 
     def base_kwargs(self) -> dict[str, Any]:
         """The keywords of `ops.sampling.masked_decode` / `masked_inpaint` these settings set."""
@@ -455,7 +467,11 @@ class Config:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Config:
-        """Inverse of `to_dict` (used to restore a run's config from its workdir)."""
+        """Inverse of `to_dict` (used to restore a run's config from its workdir); ValueError
+        for anything but a dict of sections (a JSON list is not a config of defaults)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"expected a JSON object of config sections, got "
+                             f"{type(d).__name__}")
         sections = {}
         for f in dataclasses.fields(cls):
             if f.name not in d:
@@ -475,7 +491,9 @@ class Config:
 
 def load_config(name_or_path: str) -> Config:
     """A config by preset name (`tiny`, `small`, `humanml3d`, `kit`) or by path to a
-    `get_config()` file."""
+    `get_config()` file. A file that does not run (a syntax error, its own exception) or whose
+    `get_config()` fails or returns something else is one ValueError naming the file and the
+    line, not a traceback."""
     import importlib
     import importlib.util
     from pathlib import Path
@@ -486,7 +504,13 @@ def load_config(name_or_path: str) -> Config:
             raise FileNotFoundError(f"--config: no config file at {path}")
         spec = importlib.util.spec_from_file_location(f"_tcat2m_config_{path.stem}", path)
         module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
+        try:
+            spec.loader.exec_module(module)
+        except SyntaxError as e:
+            raise ValueError(f"--config {path}:{e.lineno}: syntax error ({e.msg})") from None
+        except Exception as e:  # noqa: BLE001 - the user's file: its error, named, one line
+            raise ValueError(f"--config {path}:{_user_line(e, path)}: running the file raised "
+                             f"{type(e).__name__}: {e}") from None
     else:
         try:
             module = importlib.import_module(f"tcat2m_jax.configs.{name_or_path}")
@@ -497,11 +521,26 @@ def load_config(name_or_path: str) -> Config:
             ) from None
     if not hasattr(module, "get_config"):
         raise ValueError(f"--config: {name_or_path} defines no get_config()")
-    config = module.get_config()
+    try:
+        config = module.get_config()
+    except Exception as e:  # noqa: BLE001 - the user's get_config(): its error, named
+        where = f"{path}:{_user_line(e, path)}" if path.suffix == ".py" else name_or_path
+        raise ValueError(f"--config {where}: get_config() raised {type(e).__name__}: "
+                         f"{e}") from None
     if not isinstance(config, Config):
-        raise TypeError(f"--config: {name_or_path}: get_config() returned {type(config).__name__},"
-                        " expected tcat2m_jax.config.Config")
+        raise ValueError(f"--config {name_or_path}: get_config() returned "
+                         f"{type(config).__name__}, expected tcat2m_jax.config.Config")
     return config
+
+
+def _user_line(error: BaseException, path) -> int | str:
+    """The line of `path` deepest in `error`'s traceback ('?' when it is not in it)."""
+    import traceback
+    from pathlib import Path
+
+    lines = [f.lineno for f in traceback.extract_tb(error.__traceback__)
+             if Path(f.filename).resolve() == Path(path).resolve()]
+    return lines[-1] if lines else "?"
 
 
 MAX_SEED = 2**32 - 1  # jax.random.key keeps 32 bits of a seed (x64 off): larger ones alias
@@ -518,6 +557,49 @@ def check_seed(seed, *, name: str = "seed") -> int:
     return int(seed)
 
 
+MAX_FPS = 1000.0  # frames per second of a written motion (BVH, GIF, JSON): past it, a typo
+
+
+def check_fps(fps, *, name: str = "fps") -> float:
+    """`fps` as a float if it is a finite number in (0, MAX_FPS], else ValueError naming `name`."""
+    import math
+    import numbers
+
+    if isinstance(fps, bool) or not isinstance(fps, numbers.Real) or not math.isfinite(fps) \
+            or not 0 < fps <= MAX_FPS:
+        raise ValueError(f"{name}: expected frames per second in (0, {MAX_FPS:g}], got {fps!r}")
+    return float(fps)
+
+
+# The longest prompt taken: past it the text encoders read only the first tokens (MiniLM 256,
+# CLIP 77), so a longer prompt would be cut without a word. serve's own limit is lower (300).
+MAX_PROMPT_CHARS = 1000
+
+# Characters that draw nothing but are not Unicode whitespace or format characters.
+_BLANKS = frozenset("\u115f\u1160\u2800\u3164\uffa0")
+
+
+def check_prompt(text, *, name: str = "text") -> str:
+    """`text` unchanged if it is a prompt: a string of at most `MAX_PROMPT_CHARS` characters
+    with at least one visible character and no control character (NUL, escape codes; tab and
+    newline are whitespace). ValueError naming `name` otherwise."""
+    import unicodedata
+
+    if not isinstance(text, str):
+        raise ValueError(f"{name}: expected a prompt (a string), got {type(text).__name__}")
+    controls = [c for c in text if unicodedata.category(c) == "Cc" and c not in "\t\n\r"]
+    if controls:
+        raise ValueError(f"{name}: contains control character {controls[0]!r} (NUL, escape "
+                         "codes); expected plain text")
+    if not any(unicodedata.category(c)[0] not in "ZCM" and c not in _BLANKS for c in text):
+        raise ValueError(f"{name}: expected a non-empty prompt, got {text[:40]!r} (only spaces "
+                         "or invisible characters)")
+    if len(text) > MAX_PROMPT_CHARS:
+        raise ValueError(f"{name}: {len(text)} characters, expected at most {MAX_PROMPT_CHARS} "
+                         "(the text encoder would read only its first tokens)")
+    return text
+
+
 def read_config_json(path, *, what: str = "config") -> Config:
     """The `Config` saved in the JSON file `path` (a run's or a stage's `config.json`).
 
@@ -531,5 +613,8 @@ def read_config_json(path, *, what: str = "config") -> Config:
         raise FileNotFoundError(f"{what} {path}: not found")
     try:
         return Config.from_dict(json.loads(path.read_text()))
+    except RecursionError:
+        raise ValueError(f"{what} {path}: not a valid config (JSON nested too deeply)") \
+            from None
     except (ValueError, TypeError, KeyError, AttributeError) as e:  # bad JSON or fields
         raise ValueError(f"{what} {path}: not a valid config ({e})") from None

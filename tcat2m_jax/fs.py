@@ -7,7 +7,8 @@ and the inputs that could hang or flood memory are read here.
     replacing(path) -> tmp              context: write `tmp`, then it replaces `path` atomically
     write_bytes / write_text / save_npy / save_npz(path, ...)   through `replacing`
     make_dir(path)                      a folder, refused if a symlink stands at its name
-    read_small_text(path, what, limit)  a regular file's text, at most `limit` bytes, UTF-8
+    read_small_bytes(path, what, limit)  a regular file's bytes, at most `limit` (no FIFO, device)
+    read_small_text(path, what, limit)  the same, as UTF-8 text
 
 Outputs are written to a fresh temporary name beside the target (created with O_EXCL, so no
 file planted there is ever followed) and renamed over the target: a symlink at the target's
@@ -28,8 +29,8 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["inside", "make_dir", "read_small_text", "replacing", "save_npy", "save_npz", "taken",
-           "write_bytes", "write_text"]
+__all__ = ["inside", "make_dir", "read_small_bytes", "read_small_text", "replacing", "save_npy",
+           "save_npz", "taken", "write_bytes", "write_text"]
 
 DEFAULT_TEXT_LIMIT = 16 * 1024 * 1024  # bytes of one text input (a caption file, a prompt list)
 
@@ -132,9 +133,20 @@ def save_npz(path: str | Path, **arrays) -> Path:
 
 
 def read_small_text(path: str | Path, *, what: str, limit: int = DEFAULT_TEXT_LIMIT) -> str:
-    """The UTF-8 text of the regular file `path`, refused (ValueError naming `what` and the
-    file) when it is a FIFO, a device or a folder, holds more than `limit` bytes, or is not
-    UTF-8. Opened without blocking, so a FIFO with no writer does not hang."""
+    """The UTF-8 text of the regular file `path` (`read_small_bytes`); ValueError naming `what`,
+    the file and the byte when it is not UTF-8."""
+    data = read_small_bytes(path, what=what, limit=limit)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{what} {path}: not UTF-8 text (byte {e.start}: "
+                         f"{data[e.start:e.start + 1]!r})") from None
+
+
+def read_small_bytes(path: str | Path, *, what: str, limit: int = DEFAULT_TEXT_LIMIT) -> bytes:
+    """The bytes of the regular file `path`, refused (ValueError naming `what` and the file)
+    when it is a FIFO, a device or a folder, or holds more than `limit` bytes; FileNotFoundError
+    when it is missing. Opened without blocking, so a FIFO with no writer does not hang."""
     path = Path(path)
     try:
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
@@ -150,8 +162,4 @@ def read_small_text(path: str | Path, *, what: str, limit: int = DEFAULT_TEXT_LI
         data = f.read(limit + 1)
     if len(data) > limit:
         raise ValueError(f"{what} {path}: more than {limit} bytes")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ValueError(f"{what} {path}: not UTF-8 text (byte {e.start}: "
-                         f"{data[e.start:e.start + 1]!r})") from None
+    return data

@@ -26,13 +26,14 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.config import Config, GenerationConfig, check_seed
+from tcat2m_jax.config import MAX_PROMPT_CHARS, Config, GenerationConfig, check_prompt, check_seed
 from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.ops.sampling import masked_decode, masked_inpaint, residual_decode
 
 BUCKET = 8  # tokens (32 frames)
-__all__ = ["BUCKET", "Motions", "Pipeline", "check_stage_configs", "load", "read_run_config"]
+__all__ = ["BUCKET", "MAX_PROMPT_CHARS", "Motions", "Pipeline", "check_prompt",
+           "check_stage_configs", "load", "read_run_config"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,8 +132,7 @@ class Pipeline:
         if not texts:
             raise ValueError("texts: expected at least one prompt, got an empty list")
         for i, t in enumerate(texts):
-            if not isinstance(t, str) or not t.strip():
-                raise ValueError(f"texts[{i}]: expected a non-empty prompt, got {t!r}")
+            check_prompt(t, name=f"texts[{i}]")
         return texts
 
     def check_length(self, frames, *, name: str = "length") -> int:

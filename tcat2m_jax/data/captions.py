@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from tcat2m_jax import fs
+
 
 @dataclass(frozen=True, kw_only=True)
 class Caption:
@@ -117,15 +119,36 @@ def parse_caption_lines(
     return captions, errors
 
 
+MAX_CAPTION_FILE_BYTES = 1024 * 1024  # a HumanML3D caption file holds about 1 KB
+
+
 def read_caption_file(path: str | Path) -> tuple[list[Caption], list[CaptionError]]:
     """Read `texts/ID.txt`; returns (captions, errors). FileNotFoundError if it is missing.
 
-    A file that is not valid UTF-8 is read with replacement characters (and its lines usually
-    still parse), rather than failing the whole dataset.
+    A file that is not a regular file (a FIFO, `/dev/urandom`) or holds more than
+    `MAX_CAPTION_FILE_BYTES` is one error at line 0, never read; a line that is not UTF-8 or
+    holds a NUL byte is an error of its line (the others are still read), never used with
+    replacement characters.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8", errors="replace")
-    return parse_caption_lines(text.splitlines(), path=str(path))
+    try:
+        data = fs.read_small_bytes(path, what="caption file", limit=MAX_CAPTION_FILE_BYTES)
+    except ValueError as e:
+        return [], [CaptionError(path=str(path), line=0, reason=str(e))]
+    lines, errors = [], []
+    for number, raw in enumerate(data.split(b"\n"), start=1):
+        try:
+            line = raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            errors.append(CaptionError(path=str(path), line=number,
+                                       reason=f"not UTF-8 text (byte {e.start})"))
+            line = ""
+        if "\x00" in line:
+            errors.append(CaptionError(path=str(path), line=number, reason="contains a NUL byte"))
+            line = ""
+        lines.append(line.rstrip("\r"))  # "" keeps the numbering; blank lines are skipped
+    captions, parse_errors = parse_caption_lines(lines, path=str(path))
+    return captions, sorted(errors + parse_errors, key=lambda e: e.line)
 
 
 def group_by_span(

@@ -42,7 +42,7 @@ from typing import Literal, get_args
 import numpy as np
 
 from tcat2m_jax.config import DataConfig
-from tcat2m_jax.data.arrays import read_float_array
+from tcat2m_jax.data.arrays import MAX_ABS, MIN_STD, check_magnitude, read_float_array
 from tcat2m_jax.data.captions import Caption, clip_id, group_by_span, read_caption_file
 from tcat2m_jax.data.categories import (
     CategoryMap,
@@ -105,8 +105,7 @@ def _load_stat(path: Path, feature_dim: int) -> np.ndarray:
     if value.shape != (feature_dim,):
         raise ValueError(f"dataset normalisation file {path}: expected shape ({feature_dim},), "
                          f"got {value.shape}")
-    if not np.all(np.isfinite(value)):
-        raise ValueError(f"dataset normalisation file {path}: contains NaN/inf")
+    check_magnitude(value, path, what="dataset normalisation file")
     return value.astype(np.float32)
 
 
@@ -169,9 +168,10 @@ class MotionDataset:
         F = config.feature_dim
         mean = _load_stat(data_dir / "Mean.npy", F)
         std = _load_stat(data_dir / "Std.npy", F)
-        if np.any(std <= 0):
+        if np.any(std <= MIN_STD):  # a tinier std turns any motion into inf once normalised
             raise ValueError(f"dataset normalisation file {data_dir / 'Std.npy'}: entries "
-                             f"{np.flatnonzero(std <= 0)[:8].tolist()} are <= 0")
+                             f"{np.flatnonzero(std <= MIN_STD)[:8].tolist()} are <= "
+                             f"{MIN_STD:g}")
         std = feature_bias_std(std, config.feat_bias, joints_num=config.joints_num)
         ids = _read_split(data_dir, split)
 
@@ -257,6 +257,12 @@ class MotionDataset:
         if bad.any():
             skipped["non_finite"].append(
                 (source, f"{path}: NaN/inf in {int(bad.sum())} of {motion.shape[0]} frames"))
+            return None
+        huge = np.abs(motion).max(axis=1) > MAX_ABS
+        if huge.any():
+            skipped["non_finite"].append(
+                (source, f"{path}: values beyond +-{MAX_ABS:g} in {int(huge.sum())} of "
+                         f"{motion.shape[0]} frames"))
             return None
         return motion.astype(np.float32)
 

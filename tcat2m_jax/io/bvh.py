@@ -30,6 +30,8 @@ from typing import Literal
 import numpy as np
 
 from tcat2m_jax import fs
+from tcat2m_jax.config import check_fps
+from tcat2m_jax.data.arrays import check_magnitude
 from tcat2m_jax.io.bone_names import rig_names
 from tcat2m_jax.motion.joint_ik import children, global_rotations, local_rotations
 from tcat2m_jax.motion.rest_pose import hinge_joints, rest_offsets
@@ -45,8 +47,7 @@ def check_joints(joints, skeleton) -> tuple[np.ndarray, Skeleton]:
     if arr.ndim != 3 or arr.shape[1:] != (skel.joints_num, 3) or len(arr) < 1:
         raise ValueError(f"joints: expected shape [T, {skel.joints_num}, 3] (T >= 1) for skeleton "
                          f"{skel.name!r}, got {tuple(arr.shape)}")
-    if not np.isfinite(arr).all():
-        raise ValueError("joints: contains NaN or infinite values")
+    check_magnitude(arr, None, what="joints")
     return arr, skel
 
 
@@ -91,8 +92,7 @@ def write_bvh(joints, path, *, skeleton="humanml3d", fps: float = 20.0,
               scale: float = 1.0) -> Path:
     """Write `joints [T, J, 3]` (y up) as a BVH file; returns the path. See the module docstring."""
     arr, skel = check_joints(joints, skeleton)
-    if not fps > 0:
-        raise ValueError(f"fps: expected > 0, got {fps!r}")
+    fps = check_fps(fps)
     if not scale > 0:
         raise ValueError(f"scale: expected > 0, got {scale!r}")
     if rest not in ("tpose", "frame0"):

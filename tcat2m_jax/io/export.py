@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from tcat2m_jax import fs
+from tcat2m_jax.config import check_fps
 from tcat2m_jax.io.bone_names import JOINT_NAMES
 from tcat2m_jax.io.bvh import bvh_forward_kinematics, check_joints, read_bvh, write_bvh
 
@@ -31,8 +32,7 @@ def write_json(joints, path, *, skeleton="humanml3d", fps: float = 20.0,
                text: str | None = None) -> Path:
     """`{"skeleton", "fps", "joint_names", "parents", "text", "frames": [T][J][3]}` (y up)."""
     arr, skel = check_joints(joints, skeleton)
-    if not fps > 0:
-        raise ValueError(f"fps: expected > 0, got {fps!r}")
+    fps = check_fps(fps)
     doc = {
         "skeleton": skel.name, "fps": fps,
         "joint_names": list(JOINT_NAMES.get(skel.name, ())), "parents": list(skel.parents),

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from tcat2m_jax import fs
+from tcat2m_jax.config import check_fps
 
 __all__ = ["write_glb", "write_obj"]
 
@@ -79,8 +80,7 @@ def write_glb(path, *, rest_verts, faces, weights, parents, rest_joints, rotatio
     if rotations.shape[1:] != (n_j, 4) or root.shape != (len(rotations), 3):
         raise ValueError(f"rotations [T, {n_j}, 4] and root [T, 3] expected, got "
                          f"{rotations.shape}, {root.shape}")
-    if not fps > 0:
-        raise ValueError(f"fps: expected > 0, got {fps!r}")
+    fps = check_fps(fps)
     top = np.argsort(-weights, axis=1)[:, :4]
     top_w = np.take_along_axis(weights, top, axis=1)
     top_w = (top_w / np.maximum(top_w.sum(axis=1, keepdims=True), 1e-12)).astype(np.float32)

@@ -15,6 +15,8 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from tcat2m_jax import fs
+from tcat2m_jax.config import check_fps
+from tcat2m_jax.data.arrays import check_magnitude
 from tcat2m_jax.motion.skeleton import get_skeleton
 
 __all__ = ["render_animation", "render_frames", "render_strip"]
@@ -35,8 +37,7 @@ def _check_joints(joints, skeleton) -> tuple[np.ndarray, object]:
             f"joints: expected shape [T, {skel.joints_num}, 3] (T >= 1) for skeleton "
             f"{skel.name!r}, got {tuple(arr.shape)}"
         )
-    if not np.isfinite(arr).all():
-        raise ValueError("joints: contains NaN or infinite values")
+    check_magnitude(arr, None, what="joints")
     return arr, skel
 
 
@@ -60,13 +61,22 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
                     -1)
 
 
+MAX_SIZE = 4096  # pixels of a frame's side
+MAX_FRAME_BYTES = 4 * 2**30  # all frames of one animation, held in memory before encoding
+
+
 def render_frames(joints, *, skeleton="humanml3d", size: tuple[int, int] = (480, 480),
                   title: str | None = None) -> np.ndarray:
     """Draw each frame of `joints [T, J, 3]` (y up). Returns uint8 `[T, H, W, 3]`, size = (W, H)."""
     arr, skel = _check_joints(joints, skeleton)
-    if len(size) != 2 or min(size) < 16:
-        raise ValueError(f"size: expected (width, height) with both >= 16, got {size!r}")
+    if len(size) != 2 or min(size) < 16 or max(size) > MAX_SIZE:
+        raise ValueError(f"size: expected (width, height) in [16, {MAX_SIZE}] pixels, got "
+                         f"{size!r}")
     width, height = int(size[0]), int(size[1])
+    if len(arr) * width * height * 3 > MAX_FRAME_BYTES:
+        raise ValueError(f"size: {len(arr)} frames of {width} x {height} pixels need "
+                         f"{len(arr) * width * height * 3 / 2**30:.1f} GiB, at most "
+                         f"{MAX_FRAME_BYTES / 2**30:g}; choose a smaller size")
     chains = skel.kinematic_chains
     # Units: leg + spine chain length (pose-independent; 1.58 m for HumanML3D's skeleton).
     size_chains = (chains[0], chains[2])
@@ -158,8 +168,7 @@ def render_animation(joints, path, *, fps: float = 20.0, skeleton="humanml3d",
     suffix = path.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise ValueError(f"path: expected a .gif or .mp4 file name, got {str(path)!r}")
-    if not fps > 0:
-        raise ValueError(f"fps: expected > 0, got {fps!r}")
+    fps = check_fps(fps)
     frames = render_frames(joints, skeleton=skeleton, size=size, title=title)
     if suffix == ".gif":
         images = [Image.fromarray(f) for f in frames]

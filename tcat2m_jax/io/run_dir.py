@@ -94,7 +94,12 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
     if path.exists():
         try:
             old = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
+            if not isinstance(old, dict):
+                raise ValueError(f"expected a JSON object, got {type(old).__name__}")
+        except RecursionError:
+            raise ValueError(f"{path}: not valid JSON (nested too deeply); remove it or use "
+                             "another --workdir") from None
+        except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"{path}: not valid JSON ({e}); remove it or use another --workdir")\
                 from None
         compared = (old, new) if sections is None else (_sections(old, sections),
@@ -116,9 +121,14 @@ def _sections(d: dict[str, Any], sections: Iterable[str]) -> dict[str, Any]:
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
     try:
-        return json.loads(path.read_text())
+        value = json.loads(path.read_text())
+    except RecursionError:
+        raise ValueError(f"{path}: not valid JSON (nested too deeply); {what}") from None
     except (ValueError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e}); {what}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(value).__name__}; {what}")
+    return value
 
 
 def stage_record(workdir: str | Path, stage: str) -> Path:
@@ -255,7 +265,7 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
             continue  # a missing stage is reported by its loader
         try:
             saved = json.loads(path.read_text())
-        except (ValueError, UnicodeDecodeError) as e:
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
             raise ValueError(f"{stage} stage: {path} is not valid JSON ({e}); the stage is "
                              "damaged: train it again") from None
         # The sections that shape the stage's module (its training settings are its own).

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from tcat2m_jax import fs
+from tcat2m_jax.config import check_fps
 
 __all__ = ["AMASS_POSE_JOINTS", "read_smpl_npz", "write_smpl_npz"]
 
@@ -34,8 +35,7 @@ def write_smpl_npz(path, poses, trans, *, betas, fps: float,
         raise ValueError(f"trans: expected shape ({len(poses)}, 3), got {tuple(trans.shape)}")
     if gender not in ("neutral", "male", "female"):
         raise ValueError(f"gender: expected 'neutral', 'male' or 'female', got {gender!r}")
-    if not fps > 0:
-        raise ValueError(f"fps: expected > 0, got {fps!r}")
+    fps = check_fps(fps)
     path = Path(path)
     if path.suffix != ".npz":
         raise ValueError(f"path: expected a .npz file name, got {str(path)!r}")

@@ -166,6 +166,15 @@ def _prompt(doc: dict, limits: Limits) -> str:
     prompt = " ".join(prompt.split())
     if not prompt:
         raise RequestError(400, "prompt: expected a non-empty sentence")
+    from tcat2m_jax.config import check_prompt
+
+    try:
+        check_prompt(prompt[:limits.max_prompt_chars + 1], name="prompt")
+    except ValueError as e:
+        if not str(e).startswith("prompt: expected a non-empty"):
+            raise RequestError(400, str(e)) from None
+        raise RequestError(400, "prompt: expected a non-empty sentence (it holds only "
+                                "invisible characters)") from None
     if len(prompt) > limits.max_prompt_chars:
         raise RequestError(400, f"prompt: {len(prompt)} characters, expected at most "
                                 f"{limits.max_prompt_chars}")
