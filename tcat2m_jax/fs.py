@@ -152,11 +152,13 @@ def read_small_bytes(path: str | Path, *, what: str, limit: int = DEFAULT_TEXT_L
         fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
     except IsADirectoryError:
         raise ValueError(f"{what} {path}: is a directory, expected a text file") from None
+    info = os.fstat(fd)
+    if stat.S_ISDIR(info.st_mode) or not stat.S_ISREG(info.st_mode):
+        os.close(fd)
+        kind = "is a directory" if stat.S_ISDIR(info.st_mode) else \
+            "not a regular file (a FIFO, device or socket)"
+        raise ValueError(f"{what} {path}: {kind}; expected a text file")
     with os.fdopen(fd, "rb") as f:
-        info = os.fstat(f.fileno())
-        if not stat.S_ISREG(info.st_mode):
-            raise ValueError(f"{what} {path}: not a regular file (a FIFO, device or socket); "
-                             "expected a text file")
         if info.st_size > limit:
             raise ValueError(f"{what} {path}: {info.st_size} bytes, expected at most {limit}")
         data = f.read(limit + 1)

@@ -31,7 +31,9 @@ def _check_npy_size(path: Path, what: str) -> None:
         f.seek(0)
         try:
             version = np.lib.format.read_magic(f)
-            shape, _, dtype = np.lib.format._read_array_header(f, version)
+            read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                    else np.lib.format.read_array_header_2_0)  # 3.0 differs only in encoding
+            shape, _, dtype = read(f)
         except (ValueError, OSError, EOFError, SyntaxError) as e:
             raise ValueError(f"{what} {path}: not a readable .npy array (header: {e})") \
                 from None
@@ -40,9 +42,9 @@ def _check_npy_size(path: Path, what: str) -> None:
         need = int(np.prod(shape, dtype=object)) * dtype.itemsize
         have = path.stat().st_size - f.tell()
     if need > have:
-        raise ValueError(f"{what} {path}: the .npy header claims shape {tuple(shape)} "
-                         f"({need} bytes of {dtype}) but the file holds {have}; damaged or "
-                         "not a real array")
+        raise ValueError(f"{what} {path}: not a readable .npy array (its header claims shape "
+                         f"{tuple(shape)}, {need} bytes of {dtype}, but the file holds {have}: "
+                         "truncated or damaged)")
 
 
 def check_magnitude(value: np.ndarray, path, *, what: str, max_abs: float = MAX_ABS) -> None:

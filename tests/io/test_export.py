@@ -100,7 +100,7 @@ def test_bad_input_gives_clear_errors(tmp_path):
         write_bvh(joints[:, :20], tmp_path / "x.bvh")
     with pytest.raises(ValueError, match=r"path: expected a \.bvh"):
         write_bvh(joints, tmp_path / "x.txt")
-    with pytest.raises(ValueError, match="fps: expected > 0"):
+    with pytest.raises(ValueError, match=r"fps: expected frames per second in \(0, 1000\]"):
         write_bvh(joints, tmp_path / "x.bvh", fps=0)
     with pytest.raises(ValueError, match="NaN"):
         write_json(np.full_like(joints, np.nan), tmp_path / "x.json")

@@ -82,7 +82,7 @@ def test_bad_input_gives_clear_errors(walk, tmp_path):
         render_frames(walk, skeleton="smplx")
     with pytest.raises(ValueError, match=r"path: expected a \.gif or \.mp4"):
         render_animation(walk, tmp_path / "walk.avi")
-    with pytest.raises(ValueError, match="fps: expected > 0"):
+    with pytest.raises(ValueError, match=r"fps: expected frames per second in \(0, 1000\]"):
         render_animation(walk, tmp_path / "walk.gif", fps=0)
     with pytest.raises(ValueError, match="size: expected"):
         render_frames(walk, size=(4, 4))
