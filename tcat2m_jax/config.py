@@ -350,8 +350,11 @@ class EvalConfig:
     glove_dir: str | None = None
 
     def __post_init__(self):
-        for name in ("repeats", "batch_size", "diversity_times", "max_text_len"):
+        for name in ("repeats", "diversity_times", "max_text_len"):
             _check(getattr(self, name) >= 1, "eval", name, ">= 1", getattr(self, name))
+        # R-precision top-3 ranks each text among the batch's motions: it needs 3 of them.
+        _check(self.batch_size >= 3, "eval", "batch_size", ">= 3 (R-precision top-3 ranks "
+               "among the batch)", self.batch_size)
         _check(self.mm_num_texts >= 0, "eval", "mm_num_texts", ">= 0", self.mm_num_texts)
         _check(self.mm_times >= 1, "eval", "mm_times", ">= 1", self.mm_times)
         _check(self.mm_num_texts == 0 or self.mm_repeats > self.mm_times, "eval", "mm_repeats",

@@ -52,6 +52,7 @@ DEMO_PROMPTS = (
 # convergence: docs/quality.md), its learning-rate milestones scaled with it.
 DEMO_STEPS = 3000
 DEMO_CLIPS_PER_CATEGORY = 30
+MIN_CLIPS_PER_CATEGORY = 3  # fewer: the val and test splits are empty (data/synthetic.py)
 
 
 SHIPPED_MODEL = "small-synth"
@@ -67,6 +68,10 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
     from tcat2m_jax.train.transformer_loop import train_length, train_mask, train_res
     from tcat2m_jax.train.vq_loop import train_vq
 
+    if isinstance(clips_per_category, int) and clips_per_category < MIN_CLIPS_PER_CATEGORY:
+        raise ValueError(f"clips_per_category (--clips-per-category): expected >= "
+                         f"{MIN_CLIPS_PER_CATEGORY} (each action needs a clip in the train, val "
+                         f"and test splits), got {clips_per_category}")
     out = Path(out_dir)
     data_dir, run_dir, samples_dir = out / "data", out / "run", out / "samples"
     cfg = config if isinstance(config, Config) else load_config(config)

@@ -195,6 +195,10 @@ def _reconstruct(split, codebooks, motion):
 def check_protocol(num_clips: int, cfg: EvalConfig, split: str = "test") -> int:
     """Raise before any work when the split cannot hold the protocol's sizes; returns the
     number of evaluated samples (whole batches)."""
+    if num_clips < 3:
+        raise ValueError(f"split {split!r}: {num_clips} usable clips, the protocol needs at "
+                         "least 3 (R-precision top-3); check the dataset's split file and the "
+                         "clips it skipped (lengths, captions)")
     if num_clips < cfg.batch_size:
         raise ValueError(f"split {split!r}: {num_clips} clips, fewer than one batch of "
                          f"eval.batch_size={cfg.batch_size}; pass --batch-size {num_clips} (or "

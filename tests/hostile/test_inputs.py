@@ -446,3 +446,33 @@ def test_distributed_arguments_are_checked_with_one_line(tmp_path, extra, messag
                         "--distributed", *extra)
     assert done.returncode == 2 and message in done.stderr, done.stderr
     assert "Traceback" not in done.stderr
+
+
+# -- protocol sizes that fail late ------------------------------------------------------------
+
+
+def test_eval_batch_size_below_3_is_refused_before_anything_loads(tmp_path, run_dir, capsys):
+    t0 = time.perf_counter()
+    rc, err = _run(["eval", "--run", run_dir, "--data", tmp_path, "--evaluator-run", tmp_path,
+                    "--batch-size", "1"], capsys)
+    assert rc == 2 and "--batch-size: expected >= 3 (R-precision top-3 ranks among the " \
+                       "batch), got 1" in err
+    assert time.perf_counter() - t0 < 5
+
+
+def test_an_empty_split_is_named_without_advising_batch_size_0():
+    from tcat2m_jax.config import EvalConfig
+    from tcat2m_jax.eval.run_eval import check_protocol
+
+    for clips in (0, 2):
+        with pytest.raises(ValueError, match=f"split 'test': {clips} usable clips, the protocol "
+                                             "needs at least 3") as e:
+            check_protocol(clips, EvalConfig(), "test")
+        assert "--batch-size 0" not in str(e.value)
+
+
+def test_demo_with_too_few_clips_per_category_is_refused_at_once(tmp_path, capsys):
+    t0 = time.perf_counter()
+    rc, err = _run(["demo", "--out", tmp_path / "demo", "--clips-per-category", "1"], capsys)
+    assert rc == 2 and "clips_per_category (--clips-per-category): expected >= 3" in err
+    assert time.perf_counter() - t0 < 5 and not (tmp_path / "demo").exists()
