@@ -367,8 +367,14 @@ def load_stage(workdir: str | Path, stage: str, which: str = "final"):
                                 f"with --workdir {workdir})")
     config = read_final_config(final, stage)
     try:
-        text_dim = int(json.loads((final / "meta.json").read_text())["text_dim"])
-    except (ValueError, TypeError, KeyError) as err:
+        text_dim = json.loads((final / "meta.json").read_text())["text_dim"]
+        if isinstance(text_dim, bool) or not isinstance(text_dim, int) or \
+                not 1 <= text_dim <= 65536:
+            raise ValueError(f"text_dim: expected an integer in [1, 65536], got {text_dim!r}")
+    except RecursionError:
+        raise ValueError(f"{stage} stage: {final / 'meta.json'} is damaged (JSON nested too "
+                         "deeply); train the stage again") from None
+    except (ValueError, TypeError, KeyError, UnicodeDecodeError) as err:
         raise ValueError(f"{stage} stage: {final / 'meta.json'} is damaged ({err!r}); train the "
                          "stage again") from None
     model = nnx.eval_shape(lambda: build_stage_model(stage, config, text_dim))

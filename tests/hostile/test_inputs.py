@@ -476,3 +476,24 @@ def test_demo_with_too_few_clips_per_category_is_refused_at_once(tmp_path, capsy
     rc, err = _run(["demo", "--out", tmp_path / "demo", "--clips-per-category", "1"], capsys)
     assert rc == 2 and "clips_per_category (--clips-per-category): expected >= 3" in err
     assert time.perf_counter() - t0 < 5 and not (tmp_path / "demo").exists()
+
+
+@pytest.mark.parametrize(("meta", "message"), [
+    ('{"stage": "mask", "text_dim": 3.5}', "text_dim: expected an integer in [1, 65536], got 3.5"),
+    ('{"stage": "mask", "text_dim": 1000000000}', "got 1000000000"),
+    ('{"stage": "mask", "text_dim": true}', "got True"),
+    ('{"stage": "mask"}', "KeyError('text_dim')"),
+    ("[" * 100_000, "JSON nested too deeply"),
+    ("[1, 2]", "TypeError"),
+])
+def test_an_edited_stage_meta_json_names_the_file_and_the_stage(tmp_path, meta, message):
+    from tcat2m_jax.io.run_dir import load_stage
+
+    final = tmp_path / "w" / "mask" / "final"
+    (final / "state").mkdir(parents=True)
+    (final / "config.json").write_text(json.dumps(load_config("tiny").to_dict()))
+    (final / "meta.json").write_text(meta)
+    with pytest.raises(ValueError) as e:
+        load_stage(tmp_path / "w", "mask")
+    assert str(e.value).startswith(f"mask stage: {final / 'meta.json'} is damaged")
+    assert message in str(e.value)
