@@ -204,6 +204,16 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
     except NonFiniteLossError as e:
         print(f"tcat2m: error: {e}", file=sys.stderr)
         return 1
+    except Exception as e:  # noqa: BLE001 - only an out-of-memory is answered here
+        if not _out_of_memory(e):
+            raise
+        section = _BATCH_SECTION.get(args.command, "vq_train")
+        size = getattr(getattr(config, section), "batch_size", "?")
+        print(f"tcat2m: error: {args.command}: the device ran out of memory at "
+              f"{section}.batch_size={size} ({type(e).__name__}: "
+              f"{' '.join(str(e).split())[:200]}); lower it with --set "
+              f"{section}.batch_size=N (the checkpoints so far are kept)", file=sys.stderr)
+        return 1
     _print_json(summary)
     if summary.get("interrupted"):
         name = summary.get("signal", "SIGINT")
@@ -215,6 +225,17 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
               file=sys.stderr)
         return 128 + int(getattr(signal, name))
     return 0
+
+
+_BATCH_SECTION = {"train-vq": "vq_train", "train-mask": "transformer_train",
+                  "train-res": "transformer_train", "train-length": "transformer_train",
+                  "train-evaluator": "evaluator"}
+
+
+def _out_of_memory(error: BaseException) -> bool:
+    """An allocation the device or the host refused (XLA's RESOURCE_EXHAUSTED, MemoryError)."""
+    return isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in str(error) or \
+        "Out of memory" in str(error)
 
 
 def cmd_train_vq(args: argparse.Namespace) -> int:

@@ -497,3 +497,42 @@ def test_an_edited_stage_meta_json_names_the_file_and_the_stage(tmp_path, meta, 
         load_stage(tmp_path / "w", "mask")
     assert str(e.value).startswith(f"mask stage: {final / 'meta.json'} is damaged")
     assert message in str(e.value)
+
+
+# -- out of memory ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("command", ["train-vq", "train-mask"])
+def test_training_out_of_memory_is_one_line_saying_what_to_lower(tmp_path, capsys, monkeypatch,
+                                                                  command):
+    import jax
+
+    from tcat2m_jax.train import transformer_loop, vq_loop
+
+    def host_oom(config, **kwargs):
+        np.empty((10**7, 10**8))  # refused by the allocator at once: a real MemoryError
+
+    def device_oom(config, **kwargs):
+        raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory while trying to "
+                                         "allocate 1.20TiB.")
+
+    module, name = (vq_loop, "train_vq") if command == "train-vq" else \
+        (transformer_loop, "train_mask")
+    section = "vq_train" if command == "train-vq" else "transformer_train"
+    for fn in (host_oom, device_oom):
+        monkeypatch.setattr(module, name, fn)
+        rc, err = _run([command, "--data", tmp_path, "--workdir", tmp_path / "w"], capsys)
+        assert rc == 1 and len(err.strip().splitlines()) == 1
+        assert f"{command}: the device ran out of memory at {section}.batch_size=" in err
+        assert f"lower it with --set {section}.batch_size=N" in err
+
+
+def test_other_errors_of_training_keep_their_traceback(tmp_path, monkeypatch):
+    from tcat2m_jax.train import vq_loop
+
+    def bug(config, **kwargs):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(vq_loop, "train_vq", bug)
+    with pytest.raises(KeyError, match="a bug"):
+        cli.main(["train-vq", "--data", str(tmp_path), "--workdir", str(tmp_path / "w")])
