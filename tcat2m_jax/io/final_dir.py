@@ -41,15 +41,29 @@ def write_final(final: str | Path, write: Callable[[Path], None]) -> Path:
     intact; killed within the two renames, there is none, and `load` says so."""
     final = Path(final).absolute()
     tmp, old = final.with_name(final.name + ".tmp"), final.with_name(final.name + ".old")
-    for leftover in (tmp, old):
-        shutil.rmtree(leftover, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    primary = jax.process_index() == 0  # multi-host: every process runs `write` (orbax saves
+    if primary:                         # are collective), only process 0 moves folders
+        for leftover in (tmp, old):
+            shutil.rmtree(leftover, ignore_errors=True)
+        tmp.mkdir(parents=True)
+    _sync(f"write_final:{final}:start")
     write(tmp)
-    if final.exists():
-        final.rename(old)
-    tmp.rename(final)
-    shutil.rmtree(old, ignore_errors=True)
+    _sync(f"write_final:{final}:written")
+    if primary:
+        if final.exists():
+            final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+    _sync(f"write_final:{final}:done")
     return final
+
+
+def _sync(name: str) -> None:
+    """A barrier of all processes of a multi-host run (nothing with one process)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        multihost_utils.sync_global_devices(name)
 
 
 def save_final_state(path: str | Path, tree: Any) -> None:
