@@ -203,3 +203,23 @@ def test_a_client_that_sends_nothing_is_dropped_after_the_read_timeout(server):
         s.sendall(b"GET /api/hea")  # half a request line, then silence
         assert s.recv(100) == b""  # the server closes the connection
         assert time.perf_counter() - t0 < 5
+
+
+def test_allowed_host_names_are_answered_by_the_server(server):
+    httpd, app, _ = server
+    app.allowed_hosts = ("box.lan",)
+    for host, status in (("box.lan:8000", 200), ("BOX.LAN", 200), ("box.lan.evil.example", 403)):
+        with _connect(httpd) as s:
+            s.sendall(f"GET /api/health HTTP/1.1\r\nHost: {host}\r\n\r\n".encode())
+            assert _answer(s)[0] == status, host
+
+
+@pytest.mark.parametrize("name", ["evil/x", "a b", "-x", "x..y", "", "a@b"])
+def test_allow_host_takes_only_host_names(name, capsys):
+    from tcat2m_jax import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(["serve", "--run", "r", f"--allow-host={name}"])
+    assert e.value.code == 2
+    assert f"argument --allow-host: expected a host name (letters, digits, '-', '.'), got " \
+           f"{name!r}" in capsys.readouterr().err
