@@ -313,3 +313,31 @@ def test_from_bvh_skips_a_caption_that_is_not_a_regular_file(tmp_path, shared_da
     report = bvh_folder_to_dataset(src, tmp_path / "data")
     assert report["clips"] == 1
     assert "fifo.txt: not a regular file" in report["skipped"]["fifo.bvh"]
+
+
+def test_a_fifo_planted_at_an_output_name_is_replaced_not_opened(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    os.mkfifo(out / "sample00_a_person_walks.npy")  # opening it to write would block forever
+    with pytest.raises(FileExistsError, match="sample00_a_person_walks.npy exists"):
+        _motions(["a person walks"]).save(out, render=False, bvh=False)
+    _motions(["a person walks"]).save(out, render=False, bvh=False, overwrite=True)
+    assert stat.S_ISREG((out / "sample00_a_person_walks.npy").stat().st_mode)
+
+
+def test_a_directory_planted_at_an_output_name_is_refused_even_with_overwrite(tmp_path):
+    out = tmp_path / "out"
+    (out / "sample00_a_person_walks.npy").mkdir(parents=True)
+    with pytest.raises(IsADirectoryError, match="sample00_a_person_walks.npy is a directory"):
+        _motions(["a person walks"]).save(out, render=False, bvh=False, overwrite=True)
+
+
+def test_a_symlinked_mesh_folder_is_refused_before_anything_is_written(tmp_path, victim):
+    from tcat2m_jax.io.outputs import check_bundle
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "sample00_a_person_walks_mesh").symlink_to(victim.parent, target_is_directory=True)
+    with pytest.raises(ValueError, match="sample00_a_person_walks_mesh is a symlink"):
+        check_bundle(out, ["a person walks"], overwrite=True, formats=("npy", "mesh"))
+    assert sorted(p.name for p in victim.parent.iterdir()) == ["victim.txt"]
