@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
+from tcat2m_jax import fs
+
 __all__ = ["render_mesh"]
 
 _BACKGROUND = (247, 247, 244)
@@ -49,6 +51,6 @@ def render_mesh(verts, faces, path, *, size: tuple[int, int] = (480, 480),
     for f in np.argsort(tri[:, :, 2].mean(axis=1)):  # far (small z) first
         colour = tuple(int(c) for c in np.clip(_SKIN * shade[f], 0, 255))
         draw.polygon([tuple(p) for p in xy[f]], fill=colour)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    image.save(path)
+    with fs.replacing(path) as tmp:
+        image.save(tmp, format=Image.registered_extensions().get(path.suffix.lower(), "PNG"))
     return path

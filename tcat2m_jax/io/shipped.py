@@ -30,6 +30,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from tcat2m_jax import fs
 from tcat2m_jax.nn.text.base import file_digest
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "assets" / "models"
@@ -105,20 +106,17 @@ def pack_run(run_dir: str | Path, out: str | Path, *, report: str | Path | None 
     {"file", "sha256", "bytes", "files"}."""
     run_dir, out = Path(run_dir), Path(out)
     files = _packed_files(run_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
 
     def add(tf: tarfile.TarFile, name: str, data: bytes) -> None:
         info = tarfile.TarInfo(name)
         info.size, info.mtime, info.mode = len(data), 0, 0o644
         tf.addfile(info, io.BytesIO(data))
 
-    with tarfile.open(tmp, "w", format=tarfile.PAX_FORMAT) as tf:
+    with fs.replacing(out) as tmp, tarfile.open(tmp, "w", format=tarfile.PAX_FORMAT) as tf:
         for f in files:
             add(tf, f.relative_to(run_dir).as_posix(), f.read_bytes())
         if report is not None:
             add(tf, "quality.json", Path(report).read_bytes())
-    tmp.replace(out)
     return {"file": out.name, "sha256": file_digest(out, length=64), "bytes": out.stat().st_size,
             "files": len(files) + (report is not None)}
 

@@ -13,6 +13,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from tcat2m_jax import fs
+
 
 def _jsonable(value: Any) -> Any:
     try:
@@ -51,7 +53,7 @@ class MetricsLogger:
                     kept.append(line)
             except json.JSONDecodeError:
                 break  # a line cut short by a kill: drop it and everything after it
-        self.path.write_text("".join(line + "\n" for line in kept))
+        fs.write_text(self.path, "".join(line + "\n" for line in kept))
 
     def write(self, step: int, scalars: dict[str, Any], *, prefix: str = "") -> None:
         record = {"step": int(step)}

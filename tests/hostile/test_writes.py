@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -341,3 +343,45 @@ def test_a_symlinked_mesh_folder_is_refused_before_anything_is_written(tmp_path,
     with pytest.raises(ValueError, match="sample00_a_person_walks_mesh is a symlink"):
         check_bundle(out, ["a person walks"], overwrite=True, formats=("npy", "mesh"))
     assert sorted(p.name for p in victim.parent.iterdir()) == ["victim.txt"]
+
+
+# ---------------------------------------------------------------------------------------------
+# the rule itself: every writer goes through tcat2m_jax/fs.py
+
+PACKAGE = Path(__file__).resolve().parents[2] / "tcat2m_jax"
+# Path writes, numpy saves, open() for writing, a PIL image saved to anything but `replacing`'s
+# temporary, shutil copies.
+RAW_WRITES = re.compile(r"(?<!fs)\.write_(text|bytes)\(|\bnp\.savez?\(|\bopen\([^)]*['\"][wax]"
+                        r"|\b(image|img|images\[0\])\.save\((?!tmp\b)|\bshutil\.copy")
+# file -> why its raw writes are safe (each names what it writes).
+ALLOWED = {
+    "fs.py": "the safe writer itself",
+    "io/text_cache.py": "shards written inside its own fresh mkdtemp folder, then renamed",
+    "io/shipped.py": ".sha256 written inside its own fresh mkdtemp folder, then renamed",
+    "train/logging.py": "appends to the run's own metrics.jsonl (opened once, 'a')",
+    "serve/service.py": "np.save into an in-memory buffer for a download",
+}
+
+
+def raw_writes(root: Path = PACKAGE) -> list[str]:
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if rel in ALLOWED:
+            continue
+        for number, line in enumerate(path.read_text().splitlines(), start=1):
+            if RAW_WRITES.search(line) and not line.lstrip().startswith("#"):
+                found.append(f"{rel}:{number}: {line.strip()}")
+    return found
+
+
+def test_every_writer_goes_through_fs():
+    assert raw_writes() == []
+
+
+def test_the_writer_rule_can_fail(tmp_path):
+    (tmp_path / "bad.py").write_text("from pathlib import Path\nPath('x').write_text('y')\n"
+                                     "import numpy as np\nnp.save('a.npy', 0)\n"
+                                     "image.save(out)\nfs.write_text(p, 'ok')\n")
+    assert raw_writes(tmp_path) == ["bad.py:2: Path('x').write_text('y')",
+                                    "bad.py:4: np.save('a.npy', 0)", "bad.py:5: image.save(out)"]
