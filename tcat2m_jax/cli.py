@@ -42,6 +42,30 @@ def _positive_int(name: str):
     return parse
 
 
+def _host_name(text: str) -> str:
+    """`--allow-host`: a DNS name (letters, digits, '-', '.')."""
+    import re
+
+    if not re.fullmatch(r"[A-Za-z0-9]([A-Za-z0-9.-]{0,252}[A-Za-z0-9])?", text) or ".." in text:
+        raise argparse.ArgumentTypeError(f"expected a host name (letters, digits, '-', '.'), "
+                                         f"got {text!r}")
+    return text
+
+
+def _bounded_int(name: str, lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer, got {text!r}") from None
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"{name}: expected an integer in [{lo}, {hi}], got "
+                                             f"{value}")
+        return value
+
+    return parse
+
+
 def _print_json(obj) -> None:
     print(json.dumps(obj, indent=2, default=str))
 
@@ -74,7 +98,7 @@ def cmd_data_synth(args: argparse.Namespace) -> int:
 
     summary = write_synthetic_dataset(
         args.out, clips_per_category=args.clips_per_category, seed=args.seed,
-        dataset=args.dataset,
+        dataset=args.dataset, overwrite=args.overwrite,
     )
     _print_json(summary)
     return 0
@@ -104,8 +128,27 @@ def _init_distributed(args: argparse.Namespace) -> None:
         return
     import jax
 
-    jax.distributed.initialize(coordinator_address=args.coordinator,
-                               num_processes=args.num_processes, process_id=args.process_id)
+    timeout = args.coordinator_timeout
+    if args.coordinator is not None:
+        host, port = checks.coordinator(args.coordinator)
+        if args.num_processes is None or args.process_id is None:
+            raise CLIError("--coordinator: needs --num-processes and --process-id")
+        if not 0 <= args.process_id < args.num_processes:
+            raise CLIError(f"--process-id: expected an integer in [0, {args.num_processes}) "
+                           f"(--num-processes), got {args.process_id}")
+        print(f"[tcat2m] process {args.process_id} of {args.num_processes}: joining the "
+              f"coordinator {args.coordinator} (waiting at most {timeout} s)", file=sys.stderr,
+              flush=True)
+        if args.process_id != 0:  # JAX aborts the process when it cannot connect: look first
+            checks.wait_for_coordinator(host, port, timeout, flag="--coordinator")
+    try:
+        jax.distributed.initialize(coordinator_address=args.coordinator,
+                                   num_processes=args.num_processes, process_id=args.process_id,
+                                   initialization_timeout=timeout)
+    except ValueError as e:  # e.g. no coordinator given and no cluster detected
+        raise CLIError(f"--distributed: {e} (pass --coordinator HOST:PORT, --num-processes and "
+                       "--process-id, or run under Cloud TPU / SLURM / Open MPI, which JAX "
+                       "detects)") from None
 
 
 def _load_config(args: argparse.Namespace):
@@ -161,6 +204,16 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
     except NonFiniteLossError as e:
         print(f"tcat2m: error: {e}", file=sys.stderr)
         return 1
+    except Exception as e:  # noqa: BLE001 - only an out-of-memory is answered here
+        if not _out_of_memory(e):
+            raise
+        section = _BATCH_SECTION.get(args.command, "vq_train")
+        size = getattr(getattr(config, section), "batch_size", "?")
+        print(f"tcat2m: error: {args.command}: the device ran out of memory at "
+              f"{section}.batch_size={size} ({type(e).__name__}: "
+              f"{' '.join(str(e).split())[:200]}); lower it with --set "
+              f"{section}.batch_size=N (the checkpoints so far are kept)", file=sys.stderr)
+        return 1
     _print_json(summary)
     if summary.get("interrupted"):
         name = summary.get("signal", "SIGINT")
@@ -172,6 +225,17 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
               file=sys.stderr)
         return 128 + int(getattr(signal, name))
     return 0
+
+
+_BATCH_SECTION = {"train-vq": "vq_train", "train-mask": "transformer_train",
+                  "train-res": "transformer_train", "train-length": "transformer_train",
+                  "train-evaluator": "evaluator"}
+
+
+def _out_of_memory(error: BaseException) -> bool:
+    """An allocation the device or the host refused (XLA's RESOURCE_EXHAUSTED, MemoryError)."""
+    return isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in str(error) or \
+        "Out of memory" in str(error)
 
 
 def cmd_train_vq(args: argparse.Namespace) -> int:
@@ -230,17 +294,29 @@ def cmd_train_length(args: argparse.Namespace) -> int:
 
 def _prompts(args: argparse.Namespace) -> list[str]:
     prompts = list(args.prompt or [])
+    from tcat2m_jax import fs
+    from tcat2m_jax.config import check_prompt
+
+    where = [f"prompt {i}" for i in range(len(prompts))]
     if args.prompts is not None:
-        if not args.prompts.is_file():
+        if not fs.taken(args.prompts):
             raise CLIError(f"--prompts {args.prompts}: file not found")
-        lines = [ln.strip() for ln in args.prompts.read_text().splitlines()]
-        prompts += [ln for ln in lines if ln and not ln.startswith("#")]
+        text = fs.read_small_text(args.prompts, what="--prompts", limit=PROMPTS_FILE_LIMIT)
+        for number, line in enumerate(text.splitlines(), start=1):
+            if line.strip() and not line.strip().startswith("#"):
+                prompts.append(line.strip())
+                where.append(f"--prompts {args.prompts}:{number}")
     if not prompts:
         raise CLIError("expected a prompt (positional) or --prompts FILE with one per line")
-    for i, p in enumerate(prompts):
-        if not p.strip():
-            raise CLIError(f"prompt {i}: empty prompt")
+    for name, p in zip(where, prompts, strict=True):
+        try:
+            check_prompt(p, name=name)
+        except ValueError as e:
+            raise CLIError(str(e)) from None
     return prompts
+
+
+PROMPTS_FILE_LIMIT = 1024 * 1024  # bytes of a --prompts file
 
 
 def _load_pipeline(run: Path):
@@ -288,8 +364,12 @@ def cmd_edit(args: argparse.Namespace) -> int:
     if not 0 <= args.start < args.end <= len(features):
         raise CLIError(f"--start/--end: expected 0 <= start < end <= {len(features)} (the "
                        f"frames of MOTION), got {args.start}, {args.end}")
-    if not args.prompt.strip():
-        raise CLIError("PROMPT: empty prompt")
+    from tcat2m_jax.config import check_prompt
+
+    try:
+        check_prompt(args.prompt, name="PROMPT")
+    except ValueError as e:
+        raise CLIError(str(e)) from None
     settings = _generation_sets(args, config) | checks.generation_settings(args, config)
     checks.bundle(args.out, [args.prompt], prefix="edit", render=not args.no_render,
                   overwrite=args.overwrite, formats=args.export)
@@ -396,7 +476,7 @@ def cmd_eval_self_trained(args: argparse.Namespace) -> int:
                           progress=True)
     print(format_report(result))
     if args.out is not None:
-        print(f"wrote {write_json(result, args.out)}")
+        print(f"wrote {write_json(result, args.out, overwrite=args.overwrite)}")
     return 0
 
 
@@ -406,6 +486,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise CLIError(f"--run {args.run}: run directory not found")
     if not args.data.is_dir():
         raise CLIError(f"--data {args.data}: dataset directory not found")
+    if args.out is not None:  # refused before minutes of evaluation, not after
+        checks.output_file(args.out, "--out", suffixes=(".json",), overwrite=args.overwrite)
     if args.evaluator_run is not None:
         if args.evaluator is not None:
             raise CLIError("--evaluator and --evaluator-run: give one of them")
@@ -456,7 +538,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
                           progress=True)
     print(format_report(result))
     if args.out is not None:
-        print(f"wrote {write_json(result, args.out)}")
+        print(f"wrote {write_json(result, args.out, overwrite=args.overwrite)}")
     return 0
 
 
@@ -510,7 +592,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     checks.run_config(args.run)
     serve(args.run, host=args.host, port=args.port, allow_remote=args.allow_remote,
           warmup=not args.no_warmup, max_queue=args.queue_size,
-          limits=Limits(max_samples=args.max_samples))
+          limits=Limits(max_samples=args.max_samples), allowed_hosts=tuple(args.allow_host))
     return 0
 
 
@@ -535,6 +617,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed of the generated clips")
     p.add_argument("--dataset", choices=("humanml3d", "kit"), default="humanml3d",
                    help="HumanML3D (22 joints, 263 dims) or KIT-ML (21 joints, 251 dims) layout")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier synthetic dataset in --out")
     p.set_defaults(func=cmd_data_synth)
     p = data_sub.add_parser("categories", help="derive action categories from captions")
     p.add_argument("--data", type=Path, required=True, help="dataset directory (texts/)")
@@ -547,9 +631,11 @@ def build_parser() -> argparse.ArgumentParser:
                                              "layout dataset (features, joints, Mean/Std)")
     p.add_argument("src", type=Path, help="folder of .bvh files (and ID.txt captions)")
     p.add_argument("--out", type=Path, required=True, help="output dataset directory")
-    p.add_argument("--fps", type=checks.finite_float, default=20.0, help="resample to (20)")
+    p.add_argument("--fps", type=checks.fps, default=20.0, help="resample to (20)")
     p.add_argument("--scale", type=checks.finite_float, default=None,
                    help="metres per file unit (default: from the figure's height)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the dataset in a non-empty --out (its old clips are removed)")
     p.set_defaults(func=cmd_data_from_bvh)
 
     p = sub.add_parser("export", help="write a saved motion (features or joints .npy) as BVH, "
@@ -559,7 +645,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated: " + ",".join(_FORMATS))
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--skeleton", default="humanml3d", help="humanml3d (default) or kit")
-    p.add_argument("--fps", type=checks.finite_float, default=None,
+    p.add_argument("--fps", type=checks.fps, default=None,
                    help="frames per second (default: the skeleton's)")
     p.add_argument("--body-model", type=Path, default=None,
                    help="SMPL / SMPL-H / SMPL-X model .npz (needed for mesh)")
@@ -590,6 +676,10 @@ def build_parser() -> argparse.ArgumentParser:
                             "from --coordinator/--num-processes/--process-id, or detected on "
                             "Cloud TPU / SLURM)")
         p.add_argument("--coordinator", default=None, help="host:port of process 0")
+        p.add_argument("--coordinator-timeout", type=_bounded_int("--coordinator-timeout", 1,
+                                                                  86400),
+                       default=300, help="seconds to wait for the coordinator and the other "
+                                         "processes (300)")
         p.add_argument("--num-processes", type=_positive_int("--num-processes"), default=None,
                        help="number of processes of a multi-host run")
         p.add_argument("--process-id", type=int, default=None,
@@ -719,6 +809,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="test", help="dataset split to evaluate on")
     p.add_argument("--seed", type=int, default=0, help="seed of the generated motions")
     p.add_argument("--out", type=Path, default=None, help="metrics JSON to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     _add_set_flag(p, "eval")
     p.set_defaults(func=cmd_eval)
 
@@ -734,10 +825,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("joints", type=Path, help=".npy of joints [T, J, 3] or features [T, 12J-1]")
     p.add_argument("--out", type=Path, required=True,
                    help="anim.gif, anim.mp4 (the video extra) or frames.png")
-    p.add_argument("--fps", type=float, default=20.0, help="frames per second (KIT 12.5)")
+    p.add_argument("--fps", type=checks.fps, default=20.0, help="frames per second (KIT 12.5)")
     p.add_argument("--skeleton", default="humanml3d", help="humanml3d or kit")
     p.add_argument("--title", default=None, help="caption drawn on every frame")
-    p.add_argument("--size", type=_positive_int("--size"), default=480, help="pixels (square)")
+    p.add_argument("--size", type=_bounded_int("--size", 16, 4096), default=480,
+                   help="pixels (square, 16-4096)")
     p.add_argument("--frames", type=_positive_int("--frames"), default=5,
                    help="with a .png --out: how many evenly spaced frames, side by side")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
@@ -750,6 +842,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8000, help="port (0: any free one)")
     p.add_argument("--allow-remote", action="store_true",
                    help="allow a --host other machines can reach (no authentication)")
+    p.add_argument("--allow-host", action="append", type=_host_name, default=[],
+                   metavar="NAME",
+                   help="also answer requests whose Host header is NAME (besides localhost, "
+                        "127.0.0.0/8 and [::1]; repeatable)")
     p.add_argument("--queue-size", type=_positive_int("--queue-size"), default=16,
                    help="requests waiting for the model before new ones get 503")
     p.add_argument("--max-samples", type=_positive_int("--max-samples"), default=8,
@@ -830,9 +926,10 @@ def cmd_export(args: argparse.Namespace) -> int:
     out = check_output_dir(args.out, name="--out")
     stem = out / args.motion.stem
     check_outputs(export_files(stem, args.to, features=features is not None), name="--out",
-                  overwrite=args.overwrite)
+                  overwrite=args.overwrite, root=out)
     entry = export_motion(stem, joints=data, features=features, formats=args.to,
-                          skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
+                          skeleton=skeleton, fps=skeleton.fps if args.fps is None else args.fps,
+                          body_model=body,
                           clean_feet=not args.no_clean_feet, keep_root=args.keep_root)
     _print_json(entry)
     return 0
@@ -843,7 +940,8 @@ def cmd_data_from_bvh(args: argparse.Namespace) -> int:
 
     if not args.src.is_dir():
         raise CLIError(f"SRC {args.src}: folder not found")
-    _print_json(bvh_folder_to_dataset(args.src, args.out, fps=args.fps, scale=args.scale))
+    _print_json(bvh_folder_to_dataset(args.src, args.out, fps=args.fps, scale=args.scale,
+                                      overwrite=args.overwrite))
     return 0
 
 

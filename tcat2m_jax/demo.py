@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from tcat2m_jax import fs
+
 if TYPE_CHECKING:
     from tcat2m_jax.config import Config
 
@@ -50,6 +52,7 @@ DEMO_PROMPTS = (
 # convergence: docs/quality.md), its learning-rate milestones scaled with it.
 DEMO_STEPS = 3000
 DEMO_CLIPS_PER_CATEGORY = 30
+MIN_CLIPS_PER_CATEGORY = 3  # fewer: the val and test splits are empty (data/synthetic.py)
 
 
 SHIPPED_MODEL = "small-synth"
@@ -65,6 +68,10 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
     from tcat2m_jax.train.transformer_loop import train_length, train_mask, train_res
     from tcat2m_jax.train.vq_loop import train_vq
 
+    if isinstance(clips_per_category, int) and clips_per_category < MIN_CLIPS_PER_CATEGORY:
+        raise ValueError(f"clips_per_category (--clips-per-category): expected >= "
+                         f"{MIN_CLIPS_PER_CATEGORY} (each action needs a clip in the train, val "
+                         f"and test splits), got {clips_per_category}")
     out = Path(out_dir)
     data_dir, run_dir, samples_dir = out / "data", out / "run", out / "samples"
     cfg = config if isinstance(config, Config) else load_config(config)
@@ -77,7 +84,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
     if not (data_dir / "all.txt").is_file():
         log(f"[demo] 1/5 writing a synthetic dataset to {data_dir}")
         summary["data"] = write_synthetic_dataset(data_dir, clips_per_category=clips_per_category,
-                                                  seed=seed)
+                                                  seed=seed, overwrite=True)  # its own folder
     else:
         log(f"[demo] 1/5 using the synthetic dataset in {data_dir}")
     timings["data_s"] = time.perf_counter() - t0
@@ -111,7 +118,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
             f"{shipped_pipe.config.name})")
     timings["render_s"] = time.perf_counter() - t0
     summary["timings"] = timings
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    fs.write_text(out / "demo_summary.json", json.dumps(summary, indent=2, default=str))
     t0 = time.perf_counter()
     log("[demo] 5/5 measuring quality with a self-trained evaluator")
     summary["quality"] = demo_quality(cfg, data_dir, run_dir, pipe, seed=seed, log=log)
@@ -120,7 +127,7 @@ def run_demo(out_dir: str | Path, *, config: str | Config = "tiny",
         summary["quality_shipped"] = demo_quality(cfg, data_dir, run_dir, shipped_pipe,
                                                   seed=seed, log=log)
     timings["quality_s"] = time.perf_counter() - t0
-    (out / "demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    fs.write_text(out / "demo_summary.json", json.dumps(summary, indent=2, default=str))
     log(f"[demo] done: open {samples_dir}/*.gif")
     return summary
 

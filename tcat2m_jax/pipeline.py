@@ -27,14 +27,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.config import Config, GenerationConfig, check_seed
+from tcat2m_jax.config import MAX_PROMPT_CHARS, Config, GenerationConfig, check_prompt, check_seed
 from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.own_length import map_at_lengths
 from tcat2m_jax.ops.sampling import masked_decode, masked_inpaint, residual_decode
 
 BUCKET = 8  # tokens (32 frames)
-__all__ = ["BUCKET", "Motions", "Pipeline", "check_stage_configs", "load", "read_run_config"]
+__all__ = ["BUCKET", "MAX_PROMPT_CHARS", "Motions", "Pipeline", "check_prompt",
+           "check_stage_configs", "load", "read_run_config"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,14 +69,7 @@ class Motions:
         `BodyModel`) is needed for "mesh". FileExistsError before anything is written when one
         of the files exists, unless `overwrite`."""
         from tcat2m_jax.io.motion_export import export_motion, parse_formats
-        from tcat2m_jax.io.outputs import (
-            bundle_files,
-            check_output_dir,
-            check_outputs,
-            merge_index,
-            read_index,
-            sample_stem,
-        )
+        from tcat2m_jax.io.outputs import check_bundle, merge_index, sample_stem
 
         if formats is None:
             formats = ("npy",) + ("gif",) * render + ("bvh",) * bvh
@@ -86,11 +80,11 @@ class Motions:
             body_model = load_body_model(body_model)
         if "mesh" in formats and body_model is None:
             raise ValueError("formats 'mesh': needs body_model (an SMPL / SMPL-H / SMPL-X .npz)")
-        out = check_output_dir(out_dir)
-        check_outputs(bundle_files(out, self.texts, prefix=prefix, formats=formats),
-                      overwrite=overwrite)
-        read_index(out)  # a damaged index is refused before anything is written
-        out.mkdir(parents=True, exist_ok=True)
+        # Nothing is written before every file is checked: none exists unless `overwrite`,
+        # none leaves `out_dir`, a damaged index is refused.
+        out = check_bundle(out_dir, self.texts, prefix=prefix, formats=formats,
+                           overwrite=overwrite)
+        out.mkdir(parents=True, exist_ok=True)  # OUT itself may be a symlink: the user's choice
         written = []
         for i, text in enumerate(self.texts):
             features, joints = self.motion(i)
@@ -140,8 +134,7 @@ class Pipeline:
         if not texts:
             raise ValueError("texts: expected at least one prompt, got an empty list")
         for i, t in enumerate(texts):
-            if not isinstance(t, str) or not t.strip():
-                raise ValueError(f"texts[{i}]: expected a non-empty prompt, got {t!r}")
+            check_prompt(t, name=f"texts[{i}]")
         return texts
 
     def check_length(self, frames, *, name: str = "length") -> int:

@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax import fs
 from tcat2m_jax.config import Config, EvalConfig
 from tcat2m_jax.data.word_vectors import WordVectorizer
 from tcat2m_jax.eval import metrics, protocol
@@ -195,6 +196,10 @@ def _reconstruct(split, codebooks, motion):
 def check_protocol(num_clips: int, cfg: EvalConfig, split: str = "test") -> int:
     """Raise before any work when the split cannot hold the protocol's sizes; returns the
     number of evaluated samples (whole batches)."""
+    if num_clips < 3:
+        raise ValueError(f"split {split!r}: {num_clips} usable clips, the protocol needs at "
+                         "least 3 (R-precision top-3); check the dataset's split file and the "
+                         "clips it skipped (lengths, captions)")
     if num_clips < cfg.batch_size:
         raise ValueError(f"split {split!r}: {num_clips} clips, fewer than one batch of "
                          f"eval.batch_size={cfg.batch_size}; pass --batch-size {num_clips} (or "
@@ -682,8 +687,10 @@ def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[s
     return lines
 
 
-def write_json(result: Mapping[str, Any], path: str | Path) -> Path:
+def write_json(result: Mapping[str, Any], path: str | Path, *, overwrite: bool = False) -> Path:
+    """`result` as JSON at `path`; FileExistsError when something is there, unless
+    `overwrite` (a symlink there is replaced, never written through)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2, default=float))
-    return path
+    if fs.taken(path) and not overwrite:
+        raise FileExistsError(f"{path}: exists; pass --overwrite (overwrite=True) to replace it")
+    return fs.write_text(path, json.dumps(result, indent=2, default=float))

@@ -43,6 +43,7 @@ import jax
 import numpy as np
 from flax import nnx
 
+from tcat2m_jax import fs
 from tcat2m_jax.config import Config, read_config_json
 from tcat2m_jax.io.final_dir import restore_final, save_final_state, write_final
 from tcat2m_jax.nn.model_state import merge_model, split_model
@@ -93,7 +94,12 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
     if path.exists():
         try:
             old = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
+            if not isinstance(old, dict):
+                raise ValueError(f"expected a JSON object, got {type(old).__name__}")
+        except RecursionError:
+            raise ValueError(f"{path}: not valid JSON (nested too deeply); remove it or use "
+                             "another --workdir") from None
+        except (ValueError, UnicodeDecodeError) as e:
             raise ValueError(f"{path}: not valid JSON ({e}); remove it or use another --workdir")\
                 from None
         compared = (old, new) if sections is None else (_sections(old, sections),
@@ -106,9 +112,7 @@ def check_or_write_config(workdir: str | Path, config_dict: dict[str, Any], *,
                 "same config or choose a new --workdir")
         if old == new:
             return
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(new, indent=2, sort_keys=True) + "\n")
-    tmp.replace(path)
+    fs.write_text(path, json.dumps(new, indent=2, sort_keys=True) + "\n")
 
 
 def _sections(d: dict[str, Any], sections: Iterable[str]) -> dict[str, Any]:
@@ -117,9 +121,14 @@ def _sections(d: dict[str, Any], sections: Iterable[str]) -> dict[str, Any]:
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
     try:
-        return json.loads(path.read_text())
+        value = json.loads(path.read_text())
+    except RecursionError:
+        raise ValueError(f"{path}: not valid JSON (nested too deeply); {what}") from None
     except (ValueError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e}); {what}") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(value).__name__}; {what}")
+    return value
 
 
 def stage_record(workdir: str | Path, stage: str) -> Path:
@@ -190,9 +199,7 @@ def _write_json(path: Path, value: dict[str, Any]) -> None:
     text = json.dumps(value, indent=2, sort_keys=True) + "\n"
     if path.is_file() and path.read_text() == text:
         return
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    fs.write_text(path, text)
 
 
 def config_differences(a: dict[str, Any], b: dict[str, Any], *, ignore: Sequence[str] = (),
@@ -258,7 +265,7 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
             continue  # a missing stage is reported by its loader
         try:
             saved = json.loads(path.read_text())
-        except (ValueError, UnicodeDecodeError) as e:
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
             raise ValueError(f"{stage} stage: {path} is not valid JSON ({e}); the stage is "
                              "damaged: train it again") from None
         # The sections that shape the stage's module (its training settings are its own).
@@ -274,9 +281,9 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
 
 def _write_stage_files(final: Path, tree: Any, config: Config, extra: dict[str, Any]) -> None:
     save_final_state(final / "state", tree)
-    (final / "config.json").write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
+    fs.write_text(final / "config.json", json.dumps(config.to_dict(), indent=2, sort_keys=True))
     for name, value in extra.items():
-        (final / name).write_text(json.dumps(value))
+        fs.write_text(fs.inside(final, name, what="stage file"), json.dumps(value))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -360,8 +367,14 @@ def load_stage(workdir: str | Path, stage: str, which: str = "final"):
                                 f"with --workdir {workdir})")
     config = read_final_config(final, stage)
     try:
-        text_dim = int(json.loads((final / "meta.json").read_text())["text_dim"])
-    except (ValueError, TypeError, KeyError) as err:
+        text_dim = json.loads((final / "meta.json").read_text())["text_dim"]
+        if isinstance(text_dim, bool) or not isinstance(text_dim, int) or \
+                not 1 <= text_dim <= 65536:
+            raise ValueError(f"text_dim: expected an integer in [1, 65536], got {text_dim!r}")
+    except RecursionError:
+        raise ValueError(f"{stage} stage: {final / 'meta.json'} is damaged (JSON nested too "
+                         "deeply); train the stage again") from None
+    except (ValueError, TypeError, KeyError, UnicodeDecodeError) as err:
         raise ValueError(f"{stage} stage: {final / 'meta.json'} is damaged ({err!r}); train the "
                          "stage again") from None
     model = nnx.eval_shape(lambda: build_stage_model(stage, config, text_dim))
@@ -447,9 +460,9 @@ def export_evaluator(workdir: str | Path, *, params, step: int, config: Config, 
 
     def write(directory: Path) -> None:
         save_final_state(directory / "state", {"params": params})
-        np.save(directory / "mean.npy", np.asarray(mean, np.float32))
-        np.save(directory / "std.npy", np.asarray(std, np.float32))
-        (directory / "meta.json").write_text(json.dumps(meta, indent=2, sort_keys=True))
+        fs.save_npy(directory / "mean.npy", np.asarray(mean, np.float32))
+        fs.save_npy(directory / "std.npy", np.asarray(std, np.float32))
+        fs.write_text(directory / "meta.json", json.dumps(meta, indent=2, sort_keys=True))
 
     return write_final(evaluator_final_dir(workdir), write)
 
