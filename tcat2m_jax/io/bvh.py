@@ -15,6 +15,14 @@ trajectory; a generated motion whose bone lengths vary over time is off by that 
 (docs/animation.md). `rest="frame0"`: the earlier behaviour, frame 0 as the rest pose (offsets are
 frame 0's bones, its rotations identity, no hinge twist).
 
+Floor: the written skeleton's bones are not exactly the motion's (fixed branch shape, one length
+per bone and side), so after the rotations are found the root's height is re-fitted: the lowest
+foot joint (heel or toe, `Skeleton.fid_l + fid_r`) over the file's forward kinematics lies
+where the input's lowest foot joint does (HumanML3D's floor, y = 0, for its clips). Rotation
+channels are continuous: of the two Z-Y-X Euler triples of each rotation, each frame takes the
+one nearest the previous frame, with whole turns added, so no channel jumps by more than 180
+degrees between frames.
+
 The hierarchy is the skeleton's kinematic tree; the root has 6 channels (position, then
 `Zrotation Yrotation Xrotation`), every other joint 3 rotation channels; leaves end in an
 `End Site`. `names`: "smpl" (HumanML3D's SMPL joint names) or a rig of
@@ -30,11 +38,16 @@ from typing import Literal
 import numpy as np
 
 from tcat2m_jax.io.bone_names import rig_names
-from tcat2m_jax.motion.joint_ik import children, global_rotations, local_rotations
+from tcat2m_jax.motion.joint_ik import (
+    children,
+    forward_kinematics,
+    global_rotations,
+    local_rotations,
+)
 from tcat2m_jax.motion.rest_pose import hinge_joints, rest_offsets
 from tcat2m_jax.motion.skeleton import Skeleton, get_skeleton
 
-__all__ = ["bvh_forward_kinematics", "check_joints", "read_bvh", "write_bvh"]
+__all__ = ["bvh_forward_kinematics", "check_joints", "continuous_euler", "read_bvh", "write_bvh"]
 
 
 def check_joints(joints, skeleton) -> tuple[np.ndarray, Skeleton]:
@@ -57,6 +70,24 @@ def _euler_zyx(r: np.ndarray) -> np.ndarray:
                                                                                r[..., 0, 0]))
     c = np.where(gimbal, 0.0, np.arctan2(r[..., 2, 1], r[..., 2, 2]))
     return np.degrees(np.stack([a, b, c], axis=-1))
+
+
+def continuous_euler(deg: np.ndarray) -> np.ndarray:
+    """Z-Y-X Euler angles `[T, J, 3]` (degrees) made continuous over frames (axis 0).
+
+    `(a, b, c)` and `(a + 180, 180 - b, c + 180)` are the same rotation; each frame takes the one
+    nearest the previous frame, every angle moved by whole turns to within 180 degrees of it."""
+    out = np.array(deg, dtype=np.float64)
+    for t in range(1, len(out)):
+        prev = out[t - 1]
+        best, cost = None, None
+        for cand in (out[t], out[t] * [1, -1, 1] + [180.0, 180.0, 180.0]):
+            cand = cand + 360.0 * np.round((prev - cand) / 360.0)
+            c = np.abs(cand - prev).sum(axis=-1, keepdims=True)
+            best = cand if best is None else np.where(c < cost, cand, best)
+            cost = c if cost is None else np.minimum(c, cost)
+        out[t] = best
+    return out
 
 
 def _axis_rotation(axis: str, deg: np.ndarray) -> np.ndarray:
@@ -109,9 +140,13 @@ def write_bvh(joints, path, *, skeleton="humanml3d", fps: float = 20.0,
         hinges = ()
     offsets[0] = 0.0
     local = local_rotations(global_rotations(arr, parents, offsets, hinges=hinges), parents)
-    euler = _euler_zyx(local)  # [T, J, 3]
+    euler = continuous_euler(_euler_zyx(local))  # [T, J, 3]
     kids = children(parents)
-    offsets, positions = offsets * scale, arr[:, 0] * scale
+    root = arr[:, 0].copy()
+    feet = list(skel.fid_l) + list(skel.fid_r)
+    written = forward_kinematics(local, root, parents, offsets)
+    root[:, 1] += arr[:, feet, 1].min() - written[:, feet, 1].min()  # the floor, re-fitted
+    offsets, positions = offsets * scale, root * scale
 
     lines = ["HIERARCHY"]
 

@@ -2,7 +2,7 @@
 
     clean_feet(joints [T, J, 3], contacts [T, 4], skeleton, *, threshold=0.5, blend=4,
                min_frames=2, max_height=0.12, max_speed=2.4, max_travel=2.0, max_gap=None,
-               keep_root=False) -> [T, J, 3]
+               keep_root=True) -> [T, J, 3]
     contacts_from_features(features [T, F], skeleton) -> [T, 4]
 
 `contacts` are the model's own foot-contact channels (features 259:263 for HumanML3D; columns
@@ -12,11 +12,12 @@ left heel, left toe, right heel, right toe = `fid_l + fid_r`). For each foot:
    model's channel can be on while the foot swings, the joint is within `max_height` leg lengths
    of the clip's lowest foot joint and slower than `max_speed` leg lengths per second; runs
    shorter than `min_frames` are dropped;
-2. unless `keep_root`, the root moves with the planted feet (`root_follow.py`): the whole body
-   shifts on the ground plane, eased over `blend` frames, so that the contact joints stop
-   drifting. A figure gliding over the floor on planted feet loses that travel, a figure that
-   steps loses the root's drift between steps; heights and the pose do not change. With
-   `keep_root` the root keeps the motion's trajectory and only the legs move;
+2. with `keep_root=True` (default) the root keeps the motion's trajectory and only the legs
+   move, so the motion's travel is kept; with `keep_root=False` the root moves with the planted
+   feet (`root_follow.py`): the whole body shifts on the ground plane, eased over `blend`
+   frames, so that the contact joints stop drifting. A figure gliding over the floor on planted
+   feet then loses that travel (a generated walk loses most of it), a figure that steps loses
+   the root's drift between steps; heights and the pose do not change;
 3. the contact frames are found again on these joints, and runs over which the joint still
    travels more than `max_travel` leg lengths are dropped (with `keep_root`: a figure gliding
    without steps, no pin the legs could reach); each run is pinned at the joint's mean position
@@ -159,11 +160,11 @@ def _descendants(skeleton: Skeleton, j: int) -> list[int]:
 def clean_feet(joints, contacts, skeleton: Skeleton, *, threshold: float = 0.5,
                blend: int = 4, min_frames: int = 2, max_height: float = 0.12,
                max_speed: float = 2.4, max_travel: float = 2.0,
-               max_gap: int | None = None, keep_root: bool = False) -> np.ndarray:
+               max_gap: int | None = None, keep_root: bool = True) -> np.ndarray:
     """`joints [T, J, 3]` with the contact feet pinned (see the module). Returns a new array.
 
-    `keep_root=True` keeps the root's trajectory (only the legs move, and a figure gliding on
-    planted feet keeps gliding); the default moves the whole body with the planted feet."""
+    `keep_root=True` (default) keeps the root's trajectory (only the legs move, and a figure
+    gliding on planted feet keeps gliding); `False` moves the whole body with the planted feet."""
     arr = np.asarray(joints, dtype=np.float64)
     if arr.ndim != 3 or arr.shape[1:] != (skeleton.joints_num, 3) or len(arr) < 2:
         raise ValueError(f"joints: expected shape [T >= 2, {skeleton.joints_num}, 3] for "

@@ -3,15 +3,18 @@
     tpose_directions(skeleton, joints=None) -> [J, 3] unit rest direction of each bone (row 0: 0)
     fit_bone_lengths(joints [T, J, 3], skeleton) -> [J] one length per bone (mean over frames)
     rest_offsets(skeleton, joints=None, *, lengths="fit", branches="fixed") -> [J, 3]
+    mirror_mean(values [J], skeleton) -> [J] each (left, right) pair replaced by its mean
 
 The T-pose: legs straight down, feet forward (+z), spine, neck and head up (+y), arms straight out
 to the sides (left arm +x, right arm -x; the figure faces +z). The bones leaving a joint with
 several children (the pelvis: both hips and the spine; the upper spine: the neck and both
 collars) are one rigid piece in SMPL-derived joints, so their rest directions are the shape of
-that piece. `branches="fixed"`: the mean shape over the real HumanML3D clips of `shared/data`
-(`_HUMANML3D_BRANCHES`, measured once, rounded to 4 decimals; identical in every file);
-`branches="fit"`: the motion's own shape (mean over its frames), which makes the forward
-kinematics of SMPL-derived joints exact. KIT-ML has no public clips: its branches are the
+that piece. `branches="fixed"`: the symmetric T-pose: the mean shape over the real HumanML3D
+clips of `shared/data` made left-right symmetric (`_HUMANML3D_BRANCHES`, measured once, rounded
+to 4 decimals, mirrored pairs averaged; identical in every file), and `rest_offsets` gives the
+two bones of each mirrored pair one length (their mean); `branches="fit"`: the motion's own
+shape (mean over its frames) and its own length per bone, which makes the forward kinematics of
+SMPL-derived joints exact. KIT-ML has no public clips: its branches are the
 axis-aligned directions of `Skeleton.raw_offsets` in both modes unless `joints` are given with
 `branches="fit"`.
 
@@ -27,14 +30,18 @@ import numpy as np
 
 from tcat2m_jax.motion.skeleton import Skeleton
 
-__all__ = ["branch_joints", "fit_bone_lengths", "hinge_joints", "rest_offsets", "tpose_directions"]
+__all__ = ["branch_joints", "fit_bone_lengths", "hinge_joints", "mirror_mean", "rest_offsets",
+           "tpose_directions"]
 
-# Rest directions of the branch children in the branch frame (see the module docstring), mean of
-# the 7 HumanML3D clips of shared/data/humanml3d/new_joints (each clip is rigid to < 1e-5; a
-# clip's own shape is up to 0.11 (unit-vector distance) from the mean).
+# Rest directions of the branch children in the branch frame (see the module docstring): the mean
+# of the 7 HumanML3D clips of shared/data/humanml3d/new_joints (each clip is rigid to < 1e-5; a
+# clip's own shape is up to 0.11 (unit-vector distance) from the mean), made symmetric: the two
+# hips (measured (0.5312, -0.7775, -0.3366) and (-0.6075, -0.7289, -0.3156)) and the two collars
+# ((0.5086, 0.8593, -0.0532) and (-0.5644, 0.8239, -0.0510)) averaged with the other side
+# mirrored, the spine and neck (measured 0.0719 and -0.0422 to the side) straight up.
 _HUMANML3D_BRANCHES = {
-    1: (0.5312, -0.7775, -0.3366), 2: (-0.6075, -0.7289, -0.3156), 3: (0.0719, 0.9974, 0.0),
-    12: (-0.0422, 0.9991, 0.0), 13: (0.5086, 0.8593, -0.0532), 14: (-0.5644, 0.8239, -0.0510),
+    1: (0.5694, -0.7532, -0.3261), 2: (-0.5694, -0.7532, -0.3261), 3: (0.0, 1.0, 0.0),
+    12: (0.0, 1.0, 0.0), 13: (0.5365, 0.8416, -0.0521), 14: (-0.5365, 0.8416, -0.0521),
 }  # fmt: skip
 
 
@@ -132,13 +139,22 @@ def fit_bone_lengths(joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     return lengths
 
 
+def mirror_mean(values: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """`[J]` per-joint values with each mirrored (left, right) pair replaced by the pair's mean."""
+    out = np.array(values, dtype=np.float64)
+    for a, b in skeleton.mirror_pairs:
+        out[a] = out[b] = 0.5 * (out[a] + out[b])
+    return out
+
+
 def rest_offsets(skeleton: Skeleton, joints: np.ndarray | None = None, *,
                  lengths: Literal["fit", "reference"] = "fit",
                  branches: Literal["fixed", "fit"] = "fixed") -> np.ndarray:
     """`[J, 3]` T-pose bone offsets (row 0 zero): `tpose_directions * lengths`.
 
     `lengths="fit"`: `fit_bone_lengths(joints)`; `"reference"`: the skeleton's reference lengths
-    (HumanML3D's target skeleton; identical in every file). `branches`: see the module docstring.
+    (HumanML3D's target skeleton; identical in every file). `branches`: see the module docstring
+    (with `"fixed"` the two bones of a mirrored pair share their mean length: a symmetric rest).
     """
     if lengths not in ("fit", "reference"):
         raise ValueError(f"lengths: expected 'fit' or 'reference', got {lengths!r}")
@@ -153,6 +169,8 @@ def rest_offsets(skeleton: Skeleton, joints: np.ndarray | None = None, *,
         size = np.asarray(skeleton.reference_bone_lengths, dtype=np.float64)
     else:
         size = fit_bone_lengths(joints, skeleton)
+    if branches == "fixed":
+        size = mirror_mean(size, skeleton)
     dirs = tpose_directions(skeleton, joints if branches == "fit" else None)
     return dirs * size[:, None]
 

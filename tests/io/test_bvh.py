@@ -8,7 +8,7 @@ import pytest
 
 from tcat2m_jax.data.synth_motions import generate_clip
 from tcat2m_jax.io.bone_names import JOINT_NAMES, bone_map, humanml3d_index
-from tcat2m_jax.io.bvh import bvh_forward_kinematics, read_bvh, write_bvh
+from tcat2m_jax.io.bvh import _euler_zyx, bvh_forward_kinematics, read_bvh, write_bvh
 from tcat2m_jax.motion.joint_ik import global_rotations, local_rotations
 from tcat2m_jax.motion.rest_pose import hinge_joints, rest_offsets, tpose_directions
 from tcat2m_jax.motion.skeleton import HUMANML3D, KIT
@@ -90,7 +90,71 @@ def test_fitted_lengths_are_the_mean_bone_lengths(tmp_path):
     idx = _reorder(read_bvh(tmp_path / "s.bvh"), JOINT_NAMES["humanml3d"])
     parents = np.maximum(np.asarray(HUMANML3D.parents), 0)
     lengths = np.linalg.norm(stretched - stretched[:, parents], axis=-1).mean(0)
-    np.testing.assert_allclose(np.linalg.norm(offsets[idx], axis=-1)[1:], lengths[1:], atol=2e-6)
+    # The symmetric T-pose (default): a left and a right bone share the mean of their lengths.
+    mirrored = lengths.copy()
+    for left, right in HUMANML3D.mirror_pairs:
+        mirrored[[left, right]] = 0.5 * (lengths[left] + lengths[right])
+    np.testing.assert_allclose(np.linalg.norm(offsets[idx], axis=-1)[1:], mirrored[1:],
+                               atol=2e-6)
+    # The motion's own shape: its own length per bone.
+    own = read_bvh(write_bvh(stretched, tmp_path / "o.bvh", branches="fit"))["offsets"]
+    np.testing.assert_allclose(np.linalg.norm(own[idx], axis=-1)[1:], lengths[1:], atol=2e-6)
+
+
+def _clips(shared_data):
+    """`(id, features [T, 263], joints [T, 22, 3])` of the 8 real HumanML3D clips."""
+    from tcat2m_jax.motion import recover_from_ric
+
+    for path in sorted((shared_data / "humanml3d" / "new_joint_vecs").glob("*.npy")):
+        feats = np.load(path).astype(np.float32)
+        yield path.stem, feats, np.asarray(recover_from_ric(feats, 22), np.float64)
+
+
+FEET = [7, 8, 10, 11]  # ankles and toes
+
+
+def test_feet_stand_on_the_floor_of_real_clips(shared_data, tmp_path):
+    # The fixed symmetric rest is not the subject's skeleton: the floor is re-fitted, so the
+    # lowest foot joint over the clip, as the independent reader computes it, is on y = 0
+    # (where HumanML3D puts it), with either rest shape and in centimetres.
+    for clip, _, joints in _clips(shared_data):
+        assert abs(joints[:, FEET, 1].min()) < 1e-6, clip
+        for kw in ({}, {"branches": "fit"}, {"scale": 100.0}):
+            path = write_bvh(joints, tmp_path / f"{clip}.bvh", **kw)
+            names, theirs = _bvhio_positions(path)
+            feet = theirs[:, [names.index(JOINT_NAMES["humanml3d"][j]) for j in FEET]]
+            lowest = feet[..., 1].min() / kw.get("scale", 1.0)
+            assert abs(lowest) < 0.01, (clip, kw, lowest)
+            assert abs(lowest) < 1e-4, (clip, kw, lowest)  # re-fitted: exactly, to rounding
+
+
+def test_rotation_channels_are_continuous(shared_data, tmp_path):
+    # No channel jumps by more than 180 degrees between frames (the raw Z-Y-X angles wrap by
+    # 360 on these clips), and the continuous angles are the same rotations.
+    wraps = 0
+    for clip, _, joints in _clips(shared_data):
+        bvh = read_bvh(write_bvh(joints, tmp_path / f"{clip}.bvh"))
+        rotations = np.concatenate([bvh["motion"][:, 3:6], bvh["motion"][:, 6:]], axis=1)
+        assert np.abs(np.diff(rotations, axis=0)).max() <= 180.0, clip
+        names, theirs = _bvhio_positions(tmp_path / f"{clip}.bvh")
+        ours = bvh_forward_kinematics(bvh)
+        np.testing.assert_allclose(theirs, ours, atol=FK_TOL)
+        glob = global_rotations(joints, HUMANML3D.parents,
+                                rest_offsets(HUMANML3D, joints), hinges=hinge_joints(HUMANML3D))
+        raw = _euler_zyx(local_rotations(glob, HUMANML3D.parents))
+        wraps += int((np.abs(np.diff(raw, axis=0)) > 180.0).sum())
+    assert wraps > 0  # the check above would have failed on the raw angles
+
+
+def test_rest_pose_is_symmetric():
+    offsets = rest_offsets(HUMANML3D, generate_clip(np.random.default_rng(4), "walk").joints)
+    rest = np.zeros_like(offsets)
+    for j, p in enumerate(HUMANML3D.parents):
+        rest[j] = rest[p] + offsets[j] if p >= 0 else 0.0
+    flip = np.array([-1.0, 1.0, 1.0])
+    for left, right in HUMANML3D.mirror_pairs:
+        np.testing.assert_allclose(rest[left], rest[right] * flip, atol=1e-12)
+    np.testing.assert_allclose(rest[[0, 3, 6, 9, 12, 15], 0], 0.0, atol=1e-12)  # the spine
 
 
 def test_knees_and_elbows_bend_about_one_axis(shared_data):
@@ -122,7 +186,10 @@ def test_rig_names_and_map(tmp_path):
     joints = generate_clip(np.random.default_rng(0), "wave").joints[:5]
     bvh = read_bvh(write_bvh(joints, tmp_path / "m.bvh", names="mixamo", scale=100.0))
     assert bvh["names"][0] == "mixamorig:Hips" and "mixamorig:LeftForeArm" in bvh["names"]
-    assert np.abs(bvh["motion"][:, :3] - joints[:, 0] * 100).max() < 1e-3  # centimetres
+    root = bvh["motion"][:, :3] - joints[:, 0] * 100  # centimetres
+    assert np.abs(root[:, [0, 2]]).max() < 1e-3  # the height moves to the re-fitted floor
+    np.testing.assert_allclose(root[:, 1], root[0, 1], atol=1e-3)
+    assert abs(root[0, 1]) < 1.0
     rigs = bone_map()
     assert rigs["smpl"] == JOINT_NAMES["humanml3d"]
     for rig in ("mixamo", "rigify"):

@@ -92,7 +92,7 @@ def test_a_figure_gliding_on_planted_feet_stands_still():
     assert (contacts > 0.5).all()
     joints = joints[:-1]
     glide = _glide(joints, 0.035)
-    cleaned = clean_feet(glide, contacts, HUMANML3D)
+    cleaned = clean_feet(glide, contacts, HUMANML3D, keep_root=False)
     toes = cleaned[:, [10, 11]][..., [0, 2]]
     assert np.linalg.norm(np.diff(toes, axis=0), axis=-1).max() < 0.005
     before, after = float(foot_skating_ratio(glide)), float(foot_skating_ratio(cleaned))
@@ -102,8 +102,8 @@ def test_a_figure_gliding_on_planted_feet_stands_still():
     assert np.array_equal(_upper(cleaned)[..., 1], _upper(glide)[..., 1])
     np.testing.assert_allclose(_upper(cleaned) - cleaned[:, :1], _upper(glide) - glide[:, :1],
                                atol=1e-12)
-    # keep_root leaves the glide as it is: no pin the legs could reach.
-    np.testing.assert_array_equal(clean_feet(glide, contacts, HUMANML3D, keep_root=True), glide)
+    # keep_root (the default) leaves the glide as it is: no pin the legs could reach.
+    np.testing.assert_array_equal(clean_feet(glide, contacts, HUMANML3D), glide)
 
 
 def test_no_contact_or_gliding_with_keep_root_leaves_the_motion_alone():
@@ -125,8 +125,8 @@ def test_real_clips_barely_move(shared_data):
     for path in sorted((base / "new_joints").glob("*.npy")):
         joints = np.load(path).astype(np.float64)
         contacts = contacts_from_features(np.load(base / "new_joint_vecs" / path.name), HUMANML3D)
-        cleaned = clean_feet(joints, contacts, HUMANML3D)
-        kept = clean_feet(joints, contacts, HUMANML3D, keep_root=True)
+        cleaned = clean_feet(joints, contacts, HUMANML3D, keep_root=False)
+        kept = clean_feet(joints, contacts, HUMANML3D)
         root = cleaned[:, 0] - kept[:, 0]
         assert np.linalg.norm(np.diff(root, axis=0), axis=-1).max() < 0.015, path.name
         travel = [np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=-1).sum()
@@ -134,6 +134,29 @@ def test_real_clips_barely_move(shared_data):
         assert abs(travel[1] - travel[0]) <= 0.1 * travel[0], (path.name, travel)
         assert foot_skating_ratio(cleaned) <= foot_skating_ratio(kept) + 0.03, path.name
         assert np.array_equal(cleaned[:, 0, 1], joints[:, 0, 1])
+
+
+def _path(joints: np.ndarray) -> tuple[float, np.ndarray]:
+    """The root's ground-plane path length and its end point (relative to its start)."""
+    ground = joints[:, 0, [0, 2]]
+    return float(np.linalg.norm(np.diff(ground, axis=0), axis=-1).sum()), ground[-1] - ground[0]
+
+
+def test_the_default_clean_up_keeps_the_travel_of_real_clips(shared_data):
+    # Ground truth walks (and every other real clip): the root path after the default clean-up
+    # is within 5% of the original's length and end point, while the feet are still pinned.
+    base = shared_data / "humanml3d"
+    walked = 0
+    for path in sorted((base / "new_joint_vecs").glob("*.npy")):
+        feats = np.load(path).astype(np.float32)
+        joints = np.asarray(recover_from_ric(feats, 22), np.float64)
+        cleaned = clean_feet(joints, contacts_from_features(feats, HUMANML3D), HUMANML3D)
+        (length, end), (length2, end2) = _path(joints), _path(cleaned)
+        walked += length > 1.0
+        assert abs(length2 - length) <= 0.05 * length, (path.name, length, length2)
+        assert np.linalg.norm(end2 - end) <= 0.05 * max(length, 1e-6), (path.name, end, end2)
+        assert not np.array_equal(cleaned, joints), path.name  # the legs were cleaned
+    assert walked >= 5  # clips that travel more than a metre
 
 
 def test_contacts_of_features_minus_one_frame_and_kit():
