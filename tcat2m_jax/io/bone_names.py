@@ -3,6 +3,8 @@
 
     JOINT_NAMES[skeleton_name] -> tuple of J names
     rig_names(skeleton, rig) -> tuple of J names ("smpl" = JOINT_NAMES)
+    body_joint_names(num_joints, rig="smpl") -> names of an SMPL (24), SMPL-H (52) or SMPL-X (55)
+                                               body model's joints
     bone_map() -> {rig: [22 names]} (the JSON file's rigs)
     humanml3d_index(name) -> the HumanML3D joint a name of any rig (or CMU mocap) stands for
 """
@@ -15,7 +17,8 @@ from pathlib import Path
 
 from tcat2m_jax.motion.skeleton import Skeleton
 
-__all__ = ["BONE_MAP_FILE", "JOINT_NAMES", "bone_map", "humanml3d_index", "rig_names"]
+__all__ = ["BONE_MAP_FILE", "JOINT_NAMES", "body_joint_names", "bone_map", "humanml3d_index",
+           "rig_names"]
 
 BONE_MAP_FILE = Path(__file__).resolve().parents[1] / "assets" / "bone_map.json"
 
@@ -55,6 +58,30 @@ def rig_names(skeleton: Skeleton, rig: str = "smpl") -> tuple[str, ...]:
         raise ValueError(f"names={rig!r}: the rig map is for the humanml3d skeleton, not "
                          f"{skeleton.name!r}; use names='smpl'")
     return rigs[rig]
+
+
+_FINGERS = tuple(f"{finger}{k}" for finger in ("index", "middle", "pinky", "ring", "thumb")
+                 for k in (1, 2, 3))
+# The joints after the 22 body joints, by the model's joint count (the SMPL family's order).
+_BODY_MODEL_EXTRA = {
+    24: ("left_hand", "right_hand"),
+    52: tuple(f"left_{f}" for f in _FINGERS) + tuple(f"right_{f}" for f in _FINGERS),
+    55: ("jaw", "left_eye_smplhf", "right_eye_smplhf") + tuple(f"left_{f}" for f in _FINGERS)
+        + tuple(f"right_{f}" for f in _FINGERS),
+}
+
+
+def body_joint_names(num_joints: int, rig: str = "smpl") -> tuple[str, ...]:
+    """Names of a body model's `num_joints` joints: the 22 body joints in `rig` (see
+    `rig_names`), then SMPL's (24), SMPL-H's (52) or SMPL-X's (55) hand / face joints; a model
+    of another size gets `joint22`, `joint23`, ... for the joints past the body."""
+    from tcat2m_jax.motion.skeleton import HUMANML3D
+
+    if num_joints < 22:
+        raise ValueError(f"num_joints: expected >= 22 (the SMPL body joints), got {num_joints}")
+    extra = _BODY_MODEL_EXTRA.get(num_joints,
+                                  tuple(f"joint{j}" for j in range(22, num_joints)))
+    return rig_names(HUMANML3D, rig) + extra
 
 
 # Names of other mocap sources for the same joints (CMU / Mixamo without the prefix).

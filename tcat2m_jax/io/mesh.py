@@ -2,9 +2,11 @@
 
     write_obj(path, verts [V, 3], faces [F, 3]) -> Path
     write_glb(path, *, rest_verts [V, 3], faces [F, 3], weights [V, J], parents [J],
-              rest_joints [J, 3], rotations [T, J, 4] (x, y, z, w), root [T, 3], fps) -> Path
+              rest_joints [J, 3], rotations [T, J, 4] (x, y, z, w), root [T, 3], fps,
+              names=None) -> Path
 
-The `.glb` (glTF 2.0) holds the shaped rest mesh, a skin over one node per joint (rest offsets as
+The `.glb` (glTF 2.0) holds the shaped rest mesh, a skin over one node per joint (named `names`,
+e.g. SMPL's `pelvis`, `left_hip`, ... of `io/bone_names.body_joint_names`; rest offsets as
 node translations, inverse bind matrices `translate(-rest_joint)`), the four largest skinning
 weights per vertex, and one animation: every joint's local rotation per frame and the root
 node's translation (`trans + rest_joints[0]` in SMPL's convention), linear interpolation. A glTF
@@ -65,7 +67,7 @@ class _Buffer:
 
 
 def write_glb(path, *, rest_verts, faces, weights, parents, rest_joints, rotations, root,
-              fps: float) -> Path:
+              fps: float, names=None) -> Path:
     """The animated skinned `.glb` (see the module); returns the path."""
     verts = np.asarray(rest_verts, np.float32)
     faces = np.asarray(faces, np.uint32)
@@ -82,6 +84,9 @@ def write_glb(path, *, rest_verts, faces, weights, parents, rest_joints, rotatio
                          f"{rotations.shape}, {root.shape}")
     if not fps > 0:
         raise ValueError(f"fps: expected > 0, got {fps!r}")
+    names = [f"joint{j}" for j in range(n_j)] if names is None else list(names)
+    if len(names) != n_j or len(set(names)) != n_j:
+        raise ValueError(f"names: expected {n_j} distinct joint names, got {len(names)}")
     top = np.argsort(-weights, axis=1)[:, :4]
     top_w = np.take_along_axis(weights, top, axis=1)
     top_w = (top_w / np.maximum(top_w.sum(axis=1, keepdims=True), 1e-12)).astype(np.float32)
@@ -108,7 +113,7 @@ def write_glb(path, *, rest_verts, faces, weights, parents, rest_joints, rotatio
     nodes = []
     for j, p in enumerate(parents):
         offset = rest_joints[j] - (rest_joints[p] if p >= 0 else 0.0)
-        node = {"name": f"joint{j}", "translation": offset.tolist()}
+        node = {"name": names[j], "translation": offset.tolist()}
         kids = [k for k, q in enumerate(parents) if q == j]
         if kids:
             node["children"] = kids

@@ -169,12 +169,17 @@ def fit_betas(model: BodyModel, bone_lengths, *, num_betas: int = 10, steps: int
     """Shape `[num_betas]` whose rest body has the 22 body bones of `bone_lengths [22]` (root 0).
 
     Rest joints are linear in the betas, so each Gauss-Newton step on the bone-length residuals
-    is a small linear least squares, damped by `ridge` times the mean curvature (numpy)."""
+    is a small linear least squares, damped by `ridge` times the mean curvature (numpy).
+    ValueError when the model's shape blend shapes do not move its joints (nothing to fit)."""
     lengths = np.asarray(bone_lengths, dtype=np.float64)[1:22]
     num_betas = min(num_betas, model.shapedirs.shape[-1])
     reg = np.asarray(model.j_regressor, np.float64)[:22]
     j0 = reg @ np.asarray(model.v_template, np.float64)  # [22, 3]
     jd = np.einsum("jv,vcb->jcb", reg, np.asarray(model.shapedirs, np.float64)[..., :num_betas])
+    if num_betas < 1 or not np.abs(jd).max() > 1e-12:
+        raise ValueError("body model: its shape blend shapes (shapedirs) do not move the joints "
+                         "(J_regressor @ shapedirs is zero), so its betas cannot be fitted to "
+                         "the motion's bone lengths; use a real SMPL / SMPL-H / SMPL-X model")
     parents = np.asarray(model.parents[:22])
     child = np.arange(1, 22)
     betas = np.zeros(num_betas)

@@ -14,7 +14,10 @@ plus hinge twist along the limbs) against a rest pose:
   shape (an SMPL-like rest without a model file; SMPL's own template differs slightly).
 
 `poses [T, 24, 3]` are axis-angle per SMPL joint (the hands, 22 and 23, zero), and
-`trans [T, 3]` the root translation in SMPL's convention: pelvis = `trans + rest[0]`.
+`trans [T, 3]` the root translation in SMPL's convention: pelvis = `trans + rest[0]`. Where the
+rest's bones are not the motion's (a body model's), the height of `trans` is re-fitted so that the
+lowest foot joint (ankles and toes) of the fitted pose over the motion lies where the input's
+does (the floor).
 The wrists, feet and head have no child among the 22 joints, so their own rotations are zero.
 """
 
@@ -76,7 +79,10 @@ def smpl_from_joints(joints, rest=None) -> SmplFit:
     local = local_rotations(glob, HUMANML3D.parents)
     poses = np.zeros((len(arr), 24, 3))
     poses[:, :22] = Rotation.from_matrix(local.reshape(-1, 3, 3)).as_rotvec().reshape(-1, 22, 3)
-    return SmplFit(poses, arr[:, 0] - rest[0], rest)
+    fit = SmplFit(poses, arr[:, 0] - rest[0], rest)
+    feet = list(HUMANML3D.fid_l + HUMANML3D.fid_r)
+    fit.trans[:, 1] += arr[:, feet, 1].min() - smpl_joints(fit)[:, feet, 1].min()  # the floor
+    return fit
 
 
 def smpl_joints(fit: SmplFit) -> np.ndarray:
