@@ -260,6 +260,8 @@ def cmd_generate(args: argparse.Namespace) -> int:
     settings = _generation_sets(args, config) | checks.generation_settings(args, config)
     checks.bundle(args.out, texts, prefix="sample", render=not args.no_render,
                   overwrite=args.overwrite, formats=args.export)
+    options = _export_options(args)
+    body = _load_body_model(args.body_model)
     progress = _Progress()
     progress(f"loading {args.run}")
     pipe = _load_pipeline(args.run)
@@ -272,7 +274,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
                                 **settings)
     progress(f"writing {args.out}" + ("" if args.no_render else " (with GIF animations)"))
     files = motions.save(args.out, render=not args.no_render, overwrite=args.overwrite,
-                         formats=args.export, body_model=args.body_model)
+                         formats=args.export, body_model=body, **options)
     progress(None)
     _print_json(files)
     return 0
@@ -293,6 +295,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
     settings = _generation_sets(args, config) | checks.generation_settings(args, config)
     checks.bundle(args.out, [args.prompt], prefix="edit", render=not args.no_render,
                   overwrite=args.overwrite, formats=args.export)
+    options = _export_options(args)
+    body = _load_body_model(args.body_model)
     progress = _Progress()
     progress(f"loading {args.run}")
     pipe = _load_pipeline(args.run)
@@ -301,8 +305,8 @@ def cmd_edit(args: argparse.Namespace) -> int:
                         **settings)
     progress(f"writing {args.out}")
     files = motions.save(args.out, render=not args.no_render, prefix="edit",
-                         overwrite=args.overwrite, formats=args.export,
-                         body_model=args.body_model)
+                         overwrite=args.overwrite, formats=args.export, body_model=body,
+                         **options)
     progress(None)
     _print_json(files)
     return 0
@@ -561,14 +565,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--skeleton", default="humanml3d", help="humanml3d (default) or kit")
     p.add_argument("--fps", type=checks.finite_float, default=None,
                    help="frames per second (default: the skeleton's)")
-    p.add_argument("--body-model", type=Path, default=None,
-                   help="SMPL / SMPL-H / SMPL-X model .npz (needed for mesh)")
-    p.add_argument("--no-clean-feet", action="store_true",
-                   help="keep the feet as they are (features only: the contact channels)")
-    p.add_argument("--keep-root", action="store_true",
-                   help="clean the feet without moving the root: it keeps its path (by "
-                        "default it follows the planted feet, removing travel they glide)")
-    p.add_argument("--overwrite", action="store_true", help="replace existing files")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing files (index.json is merged)")
+    _add_export_flags(p, formats=False)
     p.set_defaults(func=cmd_export)
 
     for name, func, helptext in (
@@ -793,20 +792,68 @@ def _export_formats(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _add_export_flags(p: argparse.ArgumentParser) -> None:
-    """`--export` / `--body-model` of generate and edit (`io/motion_export.py`)."""
-    g = p.add_argument_group("export (default: npy, gif and bvh)")
-    g.add_argument("--export", type=_export_formats, default=None,
-                   help="comma-separated formats: " + ",".join(_FORMATS))
+def _add_export_flags(p: argparse.ArgumentParser, *, formats: bool = True) -> None:
+    """The export options of generate, edit and export (`io/motion_export.EXPORT_OPTIONS`);
+    `--export` (the formats) on generate and edit."""
+    g = p.add_argument_group("export options" + " (default formats: npy, gif and bvh)" * formats)
+    if formats:
+        g.add_argument("--export", type=_export_formats, default=None,
+                       help="comma-separated formats: " + ",".join(_FORMATS))
     g.add_argument("--body-model", type=Path, default=None,
-                   help="SMPL / SMPL-H / SMPL-X model .npz for --export mesh")
+                   help="SMPL / SMPL-H / SMPL-X model .npz (needed for mesh)")
+    g.add_argument("--names", default="smpl",
+                   help="bone names of the BVH and glTF skeleton: smpl (default), mixamo, rigify")
+    g.add_argument("--branches", choices=("fixed", "fit"), default="fixed",
+                   help="BVH rest: fixed (the symmetric T-pose of every file, default) or fit "
+                        "(the motion's own hips and collars: exact joints)")
+    g.add_argument("--scale", type=checks.finite_float, default=1.0,
+                   help="BVH units per metre (1; 100 for centimetres)")
+    g.add_argument("--up", choices=("z", "y"), default="z",
+                   help="up axis of the SMPL .npz: z (AMASS, default) or y (HumanML3D)")
+    g.add_argument("--gender", choices=("neutral", "male", "female"), default="neutral",
+                   help="the SMPL .npz's gender (neutral)")
+    g.add_argument("--no-clean-feet", action="store_true",
+                   help="keep the feet as generated (the clean-up reads the contact channels "
+                        "of features)")
+    g.add_argument("--root-follows-feet", action="store_true",
+                   help="let the foot clean-up move the root with the planted feet (removes "
+                        "the travel they glide); by default the root keeps its path")
+
+
+def _export_options(args: argparse.Namespace) -> dict:
+    """The export options of the flags of `_add_export_flags`, checked (CLIError)."""
+    from tcat2m_jax.io.motion_export import check_export_options
+
+    if args.root_follows_feet and args.no_clean_feet:
+        raise CLIError("--root-follows-feet: applies to the foot clean-up, which "
+                       "--no-clean-feet turns off")
+    try:
+        return check_export_options(names=args.names, branches=args.branches, scale=args.scale,
+                                    up=args.up, gender=args.gender,
+                                    clean_feet=not args.no_clean_feet,
+                                    keep_root=not args.root_follows_feet)
+    except ValueError as e:
+        flag = "--" + str(e).split()[2].rstrip(":").replace("_", "-")
+        raise CLIError(f"{flag}: {str(e).split(': ', 1)[1]}") from None
+
+
+def _load_body_model(path: Path | None):
+    if path is None:
+        return None
+    from tcat2m_jax.motion.body_model import load_body_model
+
+    try:
+        return load_body_model(path)
+    except (OSError, ValueError) as e:
+        raise CLIError(f"--body-model {path}: {str(e).removeprefix(f'body model {path}: ')}") \
+            from None
 
 
 def cmd_export(args: argparse.Namespace) -> int:
     import numpy as np
 
     from tcat2m_jax.io.motion_export import export_files, export_motion
-    from tcat2m_jax.io.outputs import check_output_dir, check_outputs
+    from tcat2m_jax.io.outputs import check_output_dir, check_outputs, merge_index, read_index
     from tcat2m_jax.motion import get_skeleton, recover_from_ric
 
     skeleton = get_skeleton(args.skeleton)
@@ -820,20 +867,22 @@ def cmd_export(args: argparse.Namespace) -> int:
                        f"[T, {skeleton.joints_num}, 3] joints, got shape {data.shape}")
     if "mesh" in args.to and args.body_model is None:
         raise CLIError("--to mesh: needs --body-model MODEL.npz (SMPL / SMPL-H / SMPL-X)")
-    if args.keep_root and args.no_clean_feet:
-        raise CLIError("--keep-root: applies to the foot clean-up, which --no-clean-feet turns off")
-    body = None
-    if args.body_model is not None:
-        from tcat2m_jax.motion.body_model import load_body_model
-
-        body = load_body_model(args.body_model)
+    options = _export_options(args)
+    body = _load_body_model(args.body_model)
     out = check_output_dir(args.out, name="--out")
     stem = out / args.motion.stem
     check_outputs(export_files(stem, args.to, features=features is not None), name="--out",
                   overwrite=args.overwrite)
-    entry = export_motion(stem, joints=data, features=features, formats=args.to,
-                          skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
-                          clean_feet=not args.no_clean_feet, keep_root=args.keep_root)
+    read_index(out)  # a damaged index is refused before anything is written
+    try:
+        entry = export_motion(stem, joints=data, features=features, formats=args.to,
+                              skeleton=skeleton, fps=args.fps or skeleton.fps, body_model=body,
+                              **options)
+    except ValueError as e:
+        if str(e).startswith("body model"):
+            raise CLIError(f"--body-model {args.body_model}: {e}") from None
+        raise
+    merge_index(out, [entry])
     _print_json(entry)
     return 0
 

@@ -57,15 +57,21 @@ class Motions:
 
     def save(self, out_dir: str | Path, *, render: bool = True, bvh: bool = True,
              prefix: str = "sample", overwrite: bool = False, formats=None,
-             body_model=None) -> list[dict[str, str]]:
+             body_model=None, **export_options) -> list[dict[str, str]]:
         """Write `PREFIXii_SLUG.npy` (features), `_joints.npy`, `.gif`, `.bvh` and merge their
         entries into `index.json` (`io/outputs.py`); returns the entries written now.
 
         `formats` (e.g. `"bvh,smpl,mesh,gif,mp4,npy"`, `io/motion_export.py`) replaces the
         `render` / `bvh` switches; `body_model` (a path to an SMPL-family `.npz` or a loaded
-        `BodyModel`) is needed for "mesh". FileExistsError before anything is written when one
-        of the files exists, unless `overwrite`."""
-        from tcat2m_jax.io.motion_export import export_motion, parse_formats
+        `BodyModel`) is needed for "mesh"; `export_options` (`names`, `branches`, `scale`, `up`,
+        `gender`, `clean_feet`, `keep_root`) are those of `io/motion_export.EXPORT_OPTIONS`.
+        FileExistsError before anything is written when one of the files exists, unless
+        `overwrite`; each motion's files are written all or nothing."""
+        from tcat2m_jax.io.motion_export import (
+            check_export_options,
+            export_motion,
+            parse_formats,
+        )
         from tcat2m_jax.io.outputs import (
             bundle_files,
             check_output_dir,
@@ -78,6 +84,7 @@ class Motions:
         if formats is None:
             formats = ("npy",) + ("gif",) * render + ("bvh",) * bvh
         formats = parse_formats(formats)
+        export_options = check_export_options(**export_options)
         if isinstance(body_model, (str, Path)):
             from tcat2m_jax.motion.body_model import load_body_model
 
@@ -95,7 +102,7 @@ class Motions:
             stem = sample_stem(out, prefix, i, text)
             written.append(export_motion(stem, joints=joints, features=features,
                                          formats=formats, skeleton=self.skeleton, fps=self.fps,
-                                         text=text, body_model=body_model))
+                                         text=text, body_model=body_model, **export_options))
         merge_index(out, written)
         return written
 

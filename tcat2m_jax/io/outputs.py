@@ -4,7 +4,8 @@
     OUT/PREFIXii_SLUG_joints.npy   joints [T, J, 3]
     OUT/PREFIXii_SLUG.gif          animation (unless render=False)
     OUT/PREFIXii_SLUG.bvh          BVH (unless bvh=False)
-    OUT/index.json                 one entry per motion ever written here (text, frames, files)
+    OUT/index.json                 one entry per motion ever written here (text, frames, files;
+                                   `tcat2m export` adds its entries too)
 
 The names are a function of the texts, so a command can check them before it generates
 anything (`check_outputs`). A file that exists is never replaced unless `overwrite=True`
@@ -86,10 +87,19 @@ def read_index(out_dir: str | Path) -> list[dict]:
     return old
 
 
+# The keys of an index entry that name a file (`io/motion_export.py`).
+_FILE_KEYS = ("features", "joints", "bvh", "smpl", "mesh", "glb", "animation", "video", "json")
+
+
+def _files(entry: dict) -> set[str]:
+    return {str(entry[k]) for k in _FILE_KEYS if entry.get(k)}
+
+
 def merge_index(out_dir: str | Path, entries: list[dict]) -> list[dict]:
-    """Write `OUT/index.json`: its entries of other files kept, then `entries`; returns all."""
-    new = {e.get("features") for e in entries}
-    merged = [e for e in read_index(out_dir) if e.get("features") not in new] + list(entries)
+    """Write `OUT/index.json`: its entries of other files kept (an old entry naming a file of
+    `entries` is replaced), then `entries`; returns all."""
+    new = set().union(*(_files(e) for e in entries))
+    merged = [e for e in read_index(out_dir) if not _files(e) & new] + list(entries)
     path = Path(out_dir) / INDEX
     tmp = path.with_name(INDEX + ".tmp")
     tmp.write_text(json.dumps(merged, indent=2))
