@@ -33,6 +33,12 @@ Options (`EXPORT_OPTIONS`, the same on `tcat2m generate`, `edit` and `export`):
   and collar geometry) and `scale` (BVH units per metre, 100 for centimetres): the BVH's;
 - `up` ("z", AMASS's convention, or "y") and `gender`: the SMPL `.npz`'s.
 
+Feet on the floor: for the bvh, smpl and mesh exports the motion (feet cleaned) is moved up or
+down so that its lowest foot joint (ankles and toes) over the whole motion is at height 0 (where
+HumanML3D's clips have it; a generated motion's own floor can be centimetres off; the entry's
+`floor_shift_m` says by how much), and each writer re-fits the floor after retargeting to its
+rest skeleton (`io/bvh.py`, `motion/smpl_ik.py`), so the file's lowest foot is there too.
+
 With a body model (`motion/body_model.py`), the smpl and mesh exports fit its betas to the
 motion's bone lengths and its rest joints are the IK's rest; the entry then reports the fitted
 body's mean joint error against the joints.
@@ -162,6 +168,12 @@ def _write_all(stem: Path, joints, formats, skel, fps, features, text, body_mode
         animated = pin_feet(animated, contacts_from_features(features, skel), skel,
                             keep_root=options["keep_root"])
         entry["feet_cleaned"], entry["root_follows_feet"] = True, not options["keep_root"]
+    if {"bvh", "smpl", "mesh"} & set(formats):
+        # Feet on the floor: the lowest foot joint over the (cleaned) motion at height 0.
+        feet = list(skel.fid_l) + list(skel.fid_r)
+        floor = float(animated[:, feet, 1].min())
+        animated[..., 1] -= floor
+        entry["floor_shift_m"] = -floor
     if "npy" in formats:
         if features is not None:
             np.save(f"{stem}.npy", np.asarray(features, np.float32))

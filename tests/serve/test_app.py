@@ -132,8 +132,9 @@ def test_downloads_are_the_package_formats_of_the_stored_motion(live, tmp_path):
     np.testing.assert_array_equal(np.load(io.BytesIO(files["features.npy"])), features)
     # The BVH and SMPL files are the ones `Motions.save` writes for this motion (feet cleaned
     # from its contact channels): the BVH byte for byte, the SMPL arrays exactly.
-    export_motion(tmp_path / "m", joints=joints, features=features, formats=("bvh", "smpl"),
-                  skeleton="humanml3d", fps=doc["fps"], text="a person waves")
+    entry = export_motion(tmp_path / "m", joints=joints, features=features,
+                          formats=("bvh", "smpl"), skeleton="humanml3d", fps=doc["fps"],
+                          text="a person waves")
     assert files["bvh"] == (tmp_path / "m.bvh").read_bytes()
     with np.load(io.BytesIO(files["smpl.npz"])) as got, np.load(tmp_path / "m_smpl.npz") as want:
         assert sorted(got.files) == sorted(want.files)
@@ -143,11 +144,13 @@ def test_downloads_are_the_package_formats_of_the_stored_motion(live, tmp_path):
     order = [bvh["names"].index(name) for name in JOINT_NAMES["humanml3d"]]  # file -> ours
     fk = bvh_forward_kinematics(bvh)[:, order]
     assert fk.shape == joints.shape
-    # One length per bone over the motion and the feet pinned: close to the joints, not exact,
-    # relative to the root (which follows the planted feet over the ground plane).
+    # One length per bone over the motion (shared by the left and right bone: the symmetric
+    # T-pose) and the feet pinned: close to the joints relative to the root, not exact (this
+    # test run's bone lengths vary over a motion by centimetres).
     pose_error = np.linalg.norm((fk - fk[:, :1]) - (joints - joints[:, :1]), axis=-1)
-    assert float(np.mean(pose_error)) < 0.05
-    np.testing.assert_allclose(fk[:, 0, 1], joints[:, 0, 1], atol=0.05)  # heights kept
+    assert float(np.mean(pose_error)) < 0.06
+    # Heights kept, up to the move that puts the lowest foot on the floor.
+    np.testing.assert_allclose(fk[:, 0, 1], joints[:, 0, 1] + entry["floor_shift_m"], atol=0.05)
     with np.load(io.BytesIO(files["smpl.npz"])) as smpl:
         assert smpl["poses"].shape == (60, 156) and smpl["trans"].shape == (60, 3)
     assert files["gif"][:6] == b"GIF89a"
