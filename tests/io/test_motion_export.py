@@ -152,8 +152,13 @@ def test_foot_clean_up_keeps_the_root_unless_told(shared_data, tmp_path):
         assert entry.get("root_follows_feet") == {"raw": None, "keep": False,
                                                   "follow": True}[name]
         trans[name] = read_smpl_npz(entry["smpl"])["trans"]
-    np.testing.assert_allclose(trans["keep"], trans["raw"], atol=1e-6)  # the root's own path
-    np.testing.assert_allclose(trans["follow"][:, 1], trans["raw"][:, 1], atol=1e-6)
+    # The root's own path on the ground; the heights up to the one move that puts the (cleaned)
+    # lowest foot on the floor.
+    np.testing.assert_allclose(trans["keep"][:, [0, 2]], trans["raw"][:, [0, 2]], atol=1e-6)
+    for name in ("keep", "follow"):
+        rise = trans[name][:, 1] - trans["raw"][:, 1]
+        np.testing.assert_allclose(rise, rise[0], atol=1e-6)
+        assert abs(rise[0]) < 0.02
     travel = {k: np.linalg.norm(np.diff(v[:, [0, 2]], axis=0), axis=-1).sum()
               for k, v in trans.items()}
     assert travel["follow"] < 0.7 * travel["raw"], travel

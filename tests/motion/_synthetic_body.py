@@ -56,10 +56,13 @@ def write_synthetic_body(path: Path, *, seed: int = 0, per_joint: int = 12) -> P
     return path
 
 
-def write_tube_body(path: Path, *, sides: int = 10, rings: int = 6, radius: float = 0.045) -> Path:
+def write_tube_body(path: Path, *, sides: int = 10, rings: int = 6, radius: float = 0.045,
+                    size_shape: bool = False) -> Path:
     """The same layout with a body-like surface for pictures: a closed-ish tube around every bone
     (rings along it, skinned to the bone's joint and blended into its child's), a small ring at
-    every joint that the regressor averages (so the rest joints are exact), no blend shapes."""
+    every joint that the regressor averages (so the rest joints are exact), no blend shapes; with
+    `size_shape` one shape blend shape (beta 0: the whole body 5% larger per unit), so that its
+    betas can be fitted to a motion's bone lengths."""
     joints = rest_skeleton()
     parents = np.asarray(SMPL_PARENTS)
     verts, owner, faces = [], [], []
@@ -100,7 +103,10 @@ def write_tube_body(path: Path, *, sides: int = 10, rings: int = 6, radius: floa
     for j in range(24):
         regressor[j, owner == j] = 1.0 / sides
     kintree = np.stack([parents, np.arange(24)])
-    np.savez(path, v_template=verts, shapedirs=np.zeros((len(verts), 3, 10)),
+    shapedirs = np.zeros((len(verts), 3, 10))
+    if size_shape:
+        shapedirs[:, :, 0] = 0.05 * verts
+    np.savez(path, v_template=verts, shapedirs=shapedirs,
              posedirs=np.zeros((len(verts), 3, 207)), J_regressor=regressor,
              weights=np.asarray(weights), kintree_table=kintree, f=np.asarray(faces))
     return path
