@@ -97,13 +97,17 @@ class Motions:
         read_index(out)  # a damaged index is refused before anything is written
         out.mkdir(parents=True, exist_ok=True)
         written = []
-        for i, text in enumerate(self.texts):
-            features, joints = self.motion(i)
-            stem = sample_stem(out, prefix, i, text)
-            written.append(export_motion(stem, joints=joints, features=features,
-                                         formats=formats, skeleton=self.skeleton, fps=self.fps,
-                                         text=text, body_model=body_model, **export_options))
-        merge_index(out, written)
+        try:
+            for i, text in enumerate(self.texts):
+                features, joints = self.motion(i)
+                stem = sample_stem(out, prefix, i, text)
+                written.append(export_motion(stem, joints=joints, features=features,
+                                             formats=formats, skeleton=self.skeleton,
+                                             fps=self.fps, text=text, body_model=body_model,
+                                             **export_options))
+        finally:  # the motions written before an error are listed too
+            if written:
+                merge_index(out, written)
         return written
 
 
