@@ -35,7 +35,6 @@ transformer layer: compilation is most of its time).
 from __future__ import annotations
 
 import argparse
-import math
 import shutil
 import sys
 import tempfile
@@ -44,7 +43,7 @@ from pathlib import Path
 from typing import Any
 
 import _common
-import numpy as np
+from _seed_stats import compare, seed_summary
 
 from tcat2m_jax.config import load_config
 
@@ -118,25 +117,20 @@ def _get(result: dict, path: tuple[str, str]) -> float:
 
 def summarise(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per metric: mean, 95% interval over seeds, for TCC on / off; their difference and
-    whether it exceeds 1.96 sqrt(s_on^2 / n_on + s_off^2 / n_off)."""
+    whether it exceeds 1.96 sqrt(s_on^2 / n_on + s_off^2 / n_off) (`_seed_stats.compare`)."""
     rows = []
     for label, path, lower in METRICS:
         row: dict[str, Any] = {"metric": label, "lower_is_better": lower}
         stats = {}
         for arm in ("on", "off"):
-            values = np.array([_get(r["result"], path) for r in runs if r["tcc"] == arm])
-            values = values[np.isfinite(values)]
-            n = len(values)
-            sd = float(values.std(ddof=1)) if n > 1 else float("nan")
-            mean = float(values.mean()) if n else float("nan")
-            stats[arm] = (mean, sd, n)
-            row[arm] = {"mean": mean, "conf95": 1.96 * sd / math.sqrt(n) if n > 1 else None,
-                        "values": values.tolist()}
-        (m1, s1, n1), (m0, s0, n0) = stats["on"], stats["off"]
-        row["difference"] = m1 - m0
-        bound = 1.96 * math.sqrt(s1**2 / n1 + s0**2 / n0) if n1 > 1 and n0 > 1 else None
-        row["interval_of_difference"] = bound
-        row["exceeds_interval"] = None if bound is None else bool(abs(m1 - m0) > bound)
+            stats[arm] = s = seed_summary([_get(r["result"], path) for r in runs
+                                           if r["tcc"] == arm])
+            row[arm] = {"mean": float("nan") if s["mean"] is None else s["mean"],
+                        "conf95": s["conf95"], "values": s["values"]}
+        c = compare(stats["on"], stats["off"])
+        row["difference"] = float("nan") if c["difference"] is None else c["difference"]
+        row["interval_of_difference"] = c["interval_of_difference"]
+        row["exceeds_interval"] = c["exceeds_interval"]
         rows.append(row)
     return rows
 

@@ -1,0 +1,192 @@
+"""benchmarks/ablations.py: the grid as data, the report from JSON alone, resume after `kill -9`.
+
+The sweep runs for real in child processes on the 2-step smoke grid (one variant x 3 seeds:
+one compilation, the others from the cache): the first is killed with SIGKILL once a cell's
+result exists, the second finishes the grid; no finished cell may be rerun or lost.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+BENCHMARKS = ROOT / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
+
+import _ablation_grid as grid  # noqa: E402
+import _ablation_report as report  # noqa: E402
+from _ablation_cell import write_json_atomic  # noqa: E402
+from _seed_stats import compare, seed_summary  # noqa: E402
+
+SWEEP = ["--smoke", "--cells", "full__*", "--seeds", "3"]
+CELLS = ["full__s0", "full__s1", "full__s2"]
+
+
+# -- the grid as data ---------------------------------------------------------------------------
+
+
+def test_every_cell_of_the_paper_grid_builds_a_valid_config():
+    size = grid.GRIDS["paper"]
+    cells = grid.cells(size, 3)
+    assert len(cells) == 3 * len(grid.VARIANTS) and len({c.name for c in cells}) == len(cells)
+    for cell in cells:
+        cfg = grid.cell_config(size, cell)  # the config's own checks run here
+        assert cfg.vq_train.seed == cell.seed and cfg.vq_train.num_steps == size.vq_steps
+    full = grid.cell_config(size, grid.Cell("full", 0))
+    assert full.vq_train.tcc_weight == 0.1 and full.vq.use_kcb and full.vq.num_quantizers > 1
+    released = grid.cell_config(size, grid.Cell("tcc_released", 0))
+    assert released.vq.official_tcc_channels_as_time and released.vq.official_tcc_on_residual
+    assert released.tcc.layout == "all_pairs" and released.tcc.loss_type == "regression_mse"
+    capacity = {grid.cell_config(size, grid.Cell(v, 0)).vq.num_codes
+                * grid.cell_config(size, grid.Cell(v, 0)).vq.code_dim
+                for v in ("full", "codebook_x2", "codebook_x4", "codebook_x8")}
+    assert capacity == {full.vq.num_codes * full.vq.code_dim}  # equal capacity, 4 shapes
+
+
+def test_shards_partition_the_selected_cells():
+    cells = grid.cells(grid.GRIDS["paper"], 3)
+    shards = [grid.select(cells, shard=(i, 4)) for i in range(4)]
+    assert sorted(c.name for s in shards for c in s) == sorted(c.name for c in cells)
+    chosen = grid.select(cells, pattern="full__*,no_tcc__s1")
+    assert [c.name for c in chosen] == ["full__s0", "full__s1", "no_tcc__s1", "full__s2"]
+    with pytest.raises(ValueError, match="'nope__\\*' matches no cell"):
+        grid.select(cells, pattern="full__*,nope__*")
+    with pytest.raises(ValueError, match="expected 0 <= i < n"):
+        grid.parse_shard("4/4")
+
+
+def test_seed_intervals_and_the_verdict_against_the_paper():
+    ref = seed_summary([1.0, 1.2, 1.1])
+    assert ref["t95"] == pytest.approx(4.302653 * 0.1 / 3 ** 0.5, rel=1e-5)
+    worse = seed_summary([2.0, 2.1, 1.9])
+    d = compare(worse, ref)
+    assert d["exceeds_welch_t95"] and d["difference"] == pytest.approx(0.9)
+    assert report.verdict(d, lower_is_better=True, claimed=True) == "agrees"
+    assert report.verdict(compare(ref, worse), lower_is_better=True, claimed=True) == "disagrees"
+    assert report.verdict(d, lower_is_better=False, claimed=False) == "no paper claim; row better"
+    close = compare(seed_summary([1.05, 1.25, 1.0]), ref)
+    assert report.verdict(close, lower_is_better=True, claimed=True) == report.NO_DIFF
+    one = compare(seed_summary([2.0]), ref)
+    assert report.verdict(one, lower_is_better=True, claimed=True).startswith("n/a")
+
+
+def test_a_folder_of_another_grid_is_refused(tmp_path, monkeypatch):
+    monkeypatch.setenv("TCAT2M_JAX_MALLOC", "system")  # glibc's malloc left as it is here
+    import ablations
+
+    size = grid.GRIDS["smoke"]
+    ablations.check_manifest(tmp_path, ablations.manifest_of(size, 2))
+    grown = ablations.check_manifest(tmp_path, ablations.manifest_of(size, 3))
+    assert grown["seeds"] == 3  # seeds may grow
+    import dataclasses
+
+    other = dataclasses.replace(size, vq_steps=size.vq_steps + 1)
+    with pytest.raises(SystemExit, match="holds another grid"):
+        ablations.check_manifest(tmp_path, ablations.manifest_of(other, 3))
+
+
+def test_a_cell_file_is_never_partly_written(tmp_path):
+    path = tmp_path / "cells" / "a.json"
+    write_json_atomic(path, {"v": 1})
+    with pytest.raises(ValueError):  # fails while serialising: nothing replaces the old file
+        write_json_atomic(path, {"v": 2, "bad": float("nan")})
+    assert json.loads(path.read_text()) == {"v": 1}
+    assert [p.name for p in path.parent.iterdir()] == ["a.json"]  # no tmp file left
+
+
+# -- the sweep, killed and resumed ----------------------------------------------------------------
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), TCAT2M_JAX_MALLOC="system")
+    cache = os.environ.get("TCAT2M_COMPILATION_CACHE", "off")
+    if cache.lower() != "off":  # the tests' compilation cache (tests/conftest.py)
+        env.update(JAX_COMPILATION_CACHE_DIR=cache, JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+                   JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    return env
+
+
+def _stamp(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return st.st_ino, st.st_mtime_ns
+
+
+@pytest.fixture(scope="module")
+def resumed(tmp_path_factory):
+    """A sweep killed (SIGKILL) once its first cell's result exists, then run to the end."""
+    out = tmp_path_factory.mktemp("ablations") / "grid"
+    cmd = [sys.executable, str(BENCHMARKS / "ablations.py"), *SWEEP, "--out", str(out)]
+    log = out.parent / "first.log"
+    with open(log, "w") as f:
+        first = subprocess.Popen(cmd, cwd=ROOT, env=_env(), stdout=f, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 300
+        while not (out / "cells" / "full__s0.json").is_file():
+            if first.poll() is not None or time.monotonic() > deadline:
+                first.kill()
+                pytest.fail(f"the first sweep ended or stalled before a cell finished:\n"
+                            f"{log.read_text()[-3000:]}")
+            time.sleep(0.05)
+        os.kill(first.pid, signal.SIGKILL)
+        first.wait()
+    assert first.returncode == -signal.SIGKILL
+    after_kill = {p.stem: _stamp(p) for p in (out / "cells").glob("*.json")}
+    texts = {p.stem: p.read_text() for p in (out / "cells").glob("*.json")}
+    second = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True,
+                            timeout=300)
+    assert second.returncode == 0, second.stderr[-3000:]
+    return {"out": out, "first_pid": first.pid, "after_kill": after_kill,
+            "texts_after_kill": texts, "second": second}
+
+
+@pytest.mark.slow
+def test_a_killed_sweep_resumes_and_never_repeats_a_finished_cell(resumed):
+    out, after_kill = resumed["out"], resumed["after_kill"]
+    assert "full__s0" in after_kill
+    assert sorted(p.stem for p in (out / "cells").glob("*.json")) == CELLS  # none lost
+    for name, stamp in after_kill.items():  # the same file, untouched by the second run
+        assert _stamp(out / "cells" / f"{name}.json") == stamp
+        assert json.loads((out / "cells" / f"{name}.json").read_text())["pid"] == \
+            resumed["first_pid"]
+        assert f"{name}: done before, kept" in resumed["second"].stderr
+    rerun = [n for n in CELLS if n not in after_kill]
+    assert rerun, "the kill came after the last cell: nothing was resumed"
+    for name in rerun:
+        assert json.loads((out / "cells" / f"{name}.json").read_text())["pid"] != \
+            resumed["first_pid"]
+
+
+@pytest.mark.slow
+def test_cell_results_seen_after_the_kill_are_whole(resumed):
+    for name, text in resumed["texts_after_kill"].items():
+        doc = json.loads(text)  # never a partial document
+        assert doc["cell"] == name and doc["metrics"]["recon_fid"] is not None
+
+
+@pytest.mark.slow
+def test_the_report_from_the_json_alone_equals_the_sweeps(resumed, tmp_path, monkeypatch):
+    monkeypatch.setenv("TCAT2M_JAX_MALLOC", "system")
+    import ablations
+
+    out = resumed["out"]
+    table = (out / "ablations.md").read_text()
+    results = json.loads((out / "results.json").read_text())
+    assert results["num_cells"] == 3 and results["expected_cells"] == 9  # 3 of 3 variants
+    copy = tmp_path / "grid"  # the JSON files only: no runs, data, evaluator or plots
+    (copy / "cells").mkdir(parents=True)
+    shutil.copy(out / "grid.json", copy / "grid.json")
+    for p in (out / "cells").glob("*.json"):
+        shutil.copy(p, copy / "cells" / p.name)
+    assert ablations.main(["--report", "--out", str(copy)]) == 0
+    assert (copy / "ablations.md").read_text() == table
+    assert json.loads((copy / "results.json").read_text()) == results
+    assert (copy / "plots" / "tcc_formulation.png").is_file()
+    assert "| full model (KCB, TCC, RVQ) (reference) |" in table
