@@ -209,6 +209,7 @@ def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
     import jax
 
     from tcat2m_jax.compile_cache import enable_compilation_cache
+    from tcat2m_jax.train.workdir_lock import WorkdirLockedError
 
     if not jax.config.jax_compilation_cache_dir:
         enable_compilation_cache(out / "xla")
@@ -229,8 +230,12 @@ def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
         cfg = grid.cell_config(size, cell)
         work = out / "runs" / cell.name
         t0 = time.perf_counter()
-        result = run_cell(cfg, work, data, evaluator, eval_split=size.eval_split,
-                          eval_batch=size.eval_batch, progress=progress)
+        try:
+            result = run_cell(cfg, work, data, evaluator, eval_split=size.eval_split,
+                              eval_batch=size.eval_batch, progress=progress)
+        except WorkdirLockedError as e:  # overlapping --cells / --shard of another process
+            print(f"[ablations] cell {k}/{len(todo)} {cell.name}: skipped, {e}", file=sys.stderr)
+            continue
         if result is None:
             raise SystemExit(f"[ablations] {cell.name}: interrupted; rerun the same command to "
                              "resume")
@@ -260,10 +265,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"ablations.py: {e}", file=sys.stderr)
         return 2
-    if args.list:
+    if args.list:  # with --out: which are done
         for c in todo:
             v = grid.variant(size, c.variant)
-            print(f"{c.name}\t{json.dumps(v.overrides)}")
+            done = args.out and (Path(args.out) / "cells" / f"{c.name}.json").is_file()
+            print(f"{c.name}\t{'done' if done else 'todo'}\t{json.dumps(v.overrides)}")
         return 0
     scratch = None
     if args.out is None:
