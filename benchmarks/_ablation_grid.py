@@ -177,7 +177,8 @@ def base_config(size: GridSize) -> Config:
 
 
 def variants_of(size: GridSize) -> list[Variant]:
-    """The grid's variants in table order, the codebook shapes scaled to its base config."""
+    """The grid's variants in table order, the codebook shapes scaled to its base config, a
+    cycle length that does not divide the batch with the batch rounded up to a multiple."""
     base = base_config(size).vq
     names: list[str] = []
     for g in size.groups:
@@ -193,6 +194,13 @@ def variants_of(size: GridSize) -> list[Variant]:
                                  f"by {f} (codebook shapes of equal capacity)")
             k, d = base.num_codes * f, base.code_dim // f
             v = Variant(v.name, f"codebook {k} x {d}", _codebooks(k, d))
+        length = v.overrides.get("tcc", {}).get("cycle_length")
+        batch = base_config(size).vq_train.batch_size
+        if length is not None and batch % length:
+            # The category sampler fills a batch with whole groups of `length` clips.
+            b = -(-batch // length) * length
+            v = Variant(v.name, f"{v.title} (batch {b}: whole groups of {length})",
+                        {**v.overrides, "vq_train": {"batch_size": b}})
         out.append(v)
     return out
 

@@ -119,7 +119,9 @@ def markdown(results: dict[str, Any]) -> str:
         f"{results['num_cells']} of {results['expected_cells']} cells "
         f"({man['seeds']} seeds per variant). No cell trains the transformers: generation "
         "FID is not measured here.", "",
-        f"Evaluator (weights sha256): {', '.join(results['evaluators']) or '-'}.", "",
+        f"Evaluator (weights sha256): {', '.join(results['evaluators']) or '-'}"
+        + (" (MIXED: these cells were measured with different evaluators and do not compare)"
+           if len(results["evaluators"]) > 1 else "") + ".", "",
         f"Wall time: cells {wall['cells_train_s'] / 60:.1f} min training + "
         f"{wall['cells_eval_s'] / 60:.1f} min evaluation, setup "
         + (", ".join(f"{k} {v / 60:.1f} min" for k, v in sorted(wall["setup_s"].items()))

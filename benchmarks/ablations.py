@@ -116,14 +116,15 @@ def check_manifest(out: Path, manifest: dict) -> dict:
                              f"{json.dumps(stored[key])[:300]}); use another --out")
     known = {v["name"]: v for v in stored["variants"]}
     for v in manifest["variants"]:
-        if v["name"] in known and known[v["name"]] != v:
-            raise SystemExit(f"{path}: variant {v['name']} was run with {known[v['name']]}, "
-                             f"now {v}; use another --out")
+        ran = sorted((out / "cells").glob(f"{v['name']}__s*.json"))
+        if v["name"] in known and known[v["name"]] != v and ran:
+            raise SystemExit(f"{path}: variant {v['name']} was run with {known[v['name']]} "
+                             f"({ran[0].name}), now {v}; use another --out")
     groups = [g for g in grid.GROUP_NAMES if g in stored["groups"] or g in manifest["groups"]]
-    names = {*known, *(v["name"] for v in manifest["variants"])}
-    variants = [v for v in (*stored["variants"], *manifest["variants"]) if v["name"] in names]
     order = {n: i for i, n in enumerate(grid.VARIANT_NAMES)}
-    merged = sorted({v["name"]: v for v in variants}.values(), key=lambda v: order[v["name"]])
+    # a variant none of whose cells ran takes its new definition
+    merged = sorted({v["name"]: v for v in (*stored["variants"], *manifest["variants"])}.values(),
+                    key=lambda v: order[v["name"]])
     grown = {"groups": groups, "variants": merged,
              "seeds": max(stored["seeds"], manifest["seeds"])}
     if any(stored[k] != v for k, v in grown.items()):
@@ -178,12 +179,15 @@ def ensure_evaluator(out: Path, size: grid.GridSize, data: Path, given: str | No
             pass
         t0 = time.perf_counter()
         try:
-            train_evaluator(grid.base_config(size), data_dir=data, workdir=run,
-                            progress=progress)
+            summary = train_evaluator(grid.base_config(size), data_dir=data, workdir=run,
+                                      progress=progress)
         except WorkdirLockedError as e:
             print(f"[ablations] waiting for the evaluator ({e})", file=sys.stderr)
             time.sleep(15)
             continue
+        if summary.get("interrupted"):
+            raise SystemExit("[ablations] the evaluator's training was interrupted; rerun the "
+                             "same command to resume")
         _record_setup(out, "evaluator_s", time.perf_counter() - t0)
 
 

@@ -50,6 +50,10 @@ def test_every_cell_of_the_paper_grid_builds_a_valid_config():
                 * grid.cell_config(size, grid.Cell(v, 0)).vq.code_dim
                 for v in ("full", "codebook_x2", "codebook_x4", "codebook_x8")}
     assert capacity == {full.vq.num_codes * full.vq.code_dim}  # equal capacity, 4 shapes
+    for v in ("cycle3", "cycle4", "cycle8"):  # the sampler fills batches with whole cycles
+        cfg = grid.cell_config(size, grid.Cell(v, 0))
+        assert cfg.vq_train.batch_size % cfg.tcc.cycle_length == 0
+        assert cfg.vq_train.batch_size - full.vq_train.batch_size < cfg.tcc.cycle_length
 
 
 def test_shards_partition_the_selected_cells():
@@ -92,6 +96,16 @@ def test_a_folder_of_another_grid_is_refused(tmp_path, monkeypatch):
     other = dataclasses.replace(size, vq_steps=size.vq_steps + 1)
     with pytest.raises(SystemExit, match="holds another grid"):
         ablations.check_manifest(tmp_path, ablations.manifest_of(other, 3))
+    # A variant redefined since: refused once one of its cells ran, taken over before.
+    stored = json.loads((tmp_path / "grid.json").read_text())
+    stored["variants"][0]["overrides"] = {"vq": {"width": 1}}
+    write_json_atomic(tmp_path / "grid.json", stored)
+    write_json_atomic(tmp_path / "cells" / "full__s1.json", {})
+    with pytest.raises(SystemExit, match="variant full was run with .* \\(full__s1.json\\)"):
+        ablations.check_manifest(tmp_path, ablations.manifest_of(size, 3))
+    (tmp_path / "cells" / "full__s1.json").unlink()
+    again = ablations.check_manifest(tmp_path, ablations.manifest_of(size, 3))
+    assert again["variants"][0]["overrides"] == {}
 
 
 def test_a_cell_file_is_never_partly_written(tmp_path):
