@@ -108,12 +108,19 @@ def test_a_folder_of_another_grid_is_refused(tmp_path, monkeypatch):
     assert again["variants"][0]["overrides"] == {}
 
 
-def test_a_cell_file_is_never_partly_written(tmp_path):
+def test_a_cell_file_is_never_partly_written(tmp_path, monkeypatch):
     path = tmp_path / "cells" / "a.json"
     write_json_atomic(path, {"v": 1})
-    with pytest.raises(ValueError):  # fails while serialising: nothing replaces the old file
+    with pytest.raises(ValueError):  # NaN is not JSON: refused before anything is written
         write_json_atomic(path, {"v": 2, "bad": float("nan")})
-    assert json.loads(path.read_text()) == {"v": 1}
+
+    def fail(fd):  # a crash after the new text is written, before it is on disk
+        raise OSError("disk gone")
+
+    monkeypatch.setattr(os, "fsync", fail)
+    with pytest.raises(OSError, match="disk gone"):
+        write_json_atomic(path, {"v": 3, "long": "x" * 100_000})
+    assert json.loads(path.read_text()) == {"v": 1}  # the old file, whole
     assert [p.name for p in path.parent.iterdir()] == ["a.json"]  # no tmp file left
 
 
