@@ -30,7 +30,7 @@ from flax import nnx
 from tcat2m_jax.config import MAX_PROMPT_CHARS, Config, GenerationConfig, check_prompt, check_seed
 from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
-from tcat2m_jax.nn.own_length import map_at_lengths
+from tcat2m_jax.nn.own_length import independent_rows, map_at_lengths
 from tcat2m_jax.ops.sampling import masked_decode, masked_inpaint, residual_decode
 
 BUCKET = 8  # tokens (32 frames)
@@ -211,7 +211,8 @@ class Pipeline:
         """codes [B, N, Q] (-1 past the length), tokens [B] -> de-normalised features
         [B, 4N, F], each row decoded at its own length (`nn.own_length`), 0 past it."""
         feats = map_at_lengths(lambda c: _decode(self._vq, self.codebook, jnp.asarray(c)),
-                               codes, tokens, ratio=self.unit)
+                               codes, tokens, ratio=self.unit,
+                               rows_independent=independent_rows(self.config.vq))
         t = np.arange(feats.shape[1])[None, :, None]
         return np.where(t < np.asarray(tokens).reshape(-1, 1, 1) * self.unit,
                         feats * self.std + self.mean, 0.0).astype(np.float32)

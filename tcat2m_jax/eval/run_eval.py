@@ -65,7 +65,7 @@ from tcat2m_jax.eval.gait import (
 from tcat2m_jax.eval.physics import foot_skating_ratio
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.evaluator import T2MEvaluator
-from tcat2m_jax.nn.own_length import map_at_lengths
+from tcat2m_jax.nn.own_length import independent_rows, map_at_lengths
 
 # generate_fn(key, batch) -> (raw features [B, T, F] (dataset units, not normalised), lengths [B])
 RawGenerateFn = Callable[[jax.Array, Mapping[str, Any]], tuple[Any, Any]]
@@ -496,7 +496,8 @@ def _tokenizer_reconstructor(pipe) -> Callable[[np.ndarray, np.ndarray], np.ndar
 
     def reconstruct(raw, lengths):
         recon = map_at_lengths(lambda x: _reconstruct(split, pipe.codebook, jnp.asarray(x)),
-                               (raw - vq_mean) / vq_std, lengths)
+                               (raw - vq_mean) / vq_std, lengths,
+                               rows_independent=independent_rows(model.config))
         return recon * vq_std + vq_mean
 
     return reconstruct

@@ -12,9 +12,11 @@ The tokenizer trains on unpadded windows, so a padded batch is an input it never
 `map_at_lengths` groups the rows by length and calls `fn` on chunks of `chunk` rows cut to
 their length (the last chunk of a group filled up with copies of its first row, whose outputs
 are dropped), so a jitted `fn` compiles once per distinct length, not per row count. Each
-row's output is what `fn` gives for that row alone, up to the batch's floating-point order
-(`fn` must treat rows independently: true of the tokenizer unless the official
-batch-axis KCB attention is switched on, where the group is the batch).
+row's output is what `fn` gives for that row alone, up to the batch's floating-point order.
+`fn` must treat rows independently: true of the tokenizer unless the official batch-axis KCB
+attention (`vq.official_kcb_batch_attention`) is on, where each frame attends to the same frame
+of the other clips; `independent_rows(vq_config)` says which, and with `rows_independent=False`
+the batch runs whole, padding included, as the official code does.
 """
 
 from __future__ import annotations
@@ -27,15 +29,20 @@ import numpy as np
 CHUNK = 8
 
 
+def independent_rows(vq_config) -> bool:
+    """Whether the tokenizer of `vq_config` (a `VQConfig`) decodes each row on its own."""
+    return not (vq_config.use_kcb and vq_config.official_kcb_batch_attention)
+
+
 def map_at_lengths(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray, lengths, *,
-                   ratio: Fraction | int = 1, fill: float = 0.0,
-                   chunk: int = CHUNK) -> np.ndarray:
+                   ratio: Fraction | int = 1, fill: float = 0.0, chunk: int = CHUNK,
+                   rows_independent: bool = True) -> np.ndarray:
     """`fn(x[rows, :L]) -> [C, L * ratio, ...]` per group of rows of length L; returns
     [B, S * ratio, ...] with `fill` past each row's `lengths * ratio` steps.
 
     x: [B, S, ...] host array; lengths: [B] ints in 1..S (steps of x); `ratio`: output steps
     per input step (e.g. 1/4 from frames to tokens, 4 from tokens to frames), each length
-    times `ratio` an integer.
+    times `ratio` an integer. `rows_independent=False`: one call on the whole padded batch.
     """
     x = np.asarray(x)
     lengths = np.asarray(lengths).astype(np.int64).reshape(-1)
@@ -54,6 +61,13 @@ def map_at_lengths(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray, length
             raise ValueError(f"lengths: {n} steps times ratio {ratio} is not an integer")
         return int(out)
 
+    if not rows_independent:
+        y = np.asarray(fn(x))
+        if y.shape[1] != steps(x.shape[1]):
+            raise ValueError(f"fn: returned {y.shape[1]} steps for {x.shape[1]} input steps, "
+                             f"expected {steps(x.shape[1])} (ratio {ratio})")
+        past = np.arange(y.shape[1])[None, :] >= (lengths * ratio).astype(np.int64)[:, None]
+        return np.where(past.reshape(past.shape + (1,) * (y.ndim - 2)), fill, y).astype(y.dtype)
     chunk = min(chunk, x.shape[0])
     out = None
     for length in np.unique(lengths):

@@ -36,7 +36,7 @@ from tcat2m_jax.config import Config
 from tcat2m_jax.eval import metrics
 from tcat2m_jax.eval.protocol import motion_embeddings_jit
 from tcat2m_jax.nn.model_state import merge_model
-from tcat2m_jax.nn.own_length import map_at_lengths
+from tcat2m_jax.nn.own_length import independent_rows, map_at_lengths
 
 BEST_FILE = "best.json"
 GROUP = 32  # R-precision among 32 candidates, as the evaluation protocol
@@ -137,7 +137,8 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
             codes = np.asarray(generate(state.params, state.model_state, b,
                                         jax.random.key(_GEN_SEED + i)))
             frames = np.asarray(b["lengths"], np.int32) * unit
-            feats = map_at_lengths(decode, codes, b["lengths"], ratio=unit)  # each alone
+            feats = map_at_lengths(decode, codes, b["lengths"], ratio=unit,  # each alone
+                                   rows_independent=independent_rows(vq))
             x = to_evaluator_space(feats * vq_std + vq_mean, frames, evaluator_run.mean,
                                    evaluator_run.std)
             embs.append(np.asarray(motion_embeddings_jit(evaluator_run.evaluator, x, frames)))

@@ -19,7 +19,7 @@ from flax import nnx
 
 from tcat2m_jax.config import DataConfig, VQConfig
 from tcat2m_jax.eval.run_eval import _tokenizer_reconstructor
-from tcat2m_jax.nn.own_length import map_at_lengths
+from tcat2m_jax.nn.own_length import independent_rows, map_at_lengths
 from tcat2m_jax.nn.rvq_vae import RVQVAE
 
 
@@ -106,3 +106,22 @@ def test_a_padded_clip_reconstructs_as_it_does_alone():
         alone = np.asarray(model(jnp.asarray((raw[b:b + 1, :n] - mean) / std), books)["recon"])
         np.testing.assert_allclose(recon[b, :n], alone[0] * std[0] + mean[0], atol=1e-4)
     assert np.abs(whole[1, :20] - recon[1, :20]).max() > 1e-2  # padding changed it before
+
+
+def test_batch_attention_tokenizers_run_the_batch_whole():
+    """The official batch-axis KCB attention mixes rows, so such a tokenizer decodes the padded
+    batch in one call, as the official code does (the golden parity of the import holds)."""
+    assert independent_rows(VQConfig())
+    assert not independent_rows(VQConfig(official_kcb_batch_attention=True))
+    assert independent_rows(VQConfig(official_kcb_batch_attention=True, use_kcb=False))
+    x = np.random.default_rng(1).normal(size=(3, 8, 2)).astype(np.float32)
+    calls = []
+
+    def fn(batch):
+        calls.append(batch.shape)
+        return _suffix_sum(batch)
+
+    out = map_at_lengths(fn, x, [8, 4, 2], fill=0.0, rows_independent=False)
+    assert calls == [(3, 8, 2)]
+    np.testing.assert_allclose(out[1, :4], _suffix_sum(x)[1, :4])
+    assert np.all(out[1, 4:] == 0.0) and np.all(out[2, 2:] == 0.0)
