@@ -233,7 +233,12 @@ _BATCH_SECTION = {"train-vq": "vq_train", "train-mask": "transformer_train",
 
 
 def _out_of_memory(error: BaseException) -> bool:
-    """An allocation the device or the host refused (XLA's RESOURCE_EXHAUSTED, MemoryError)."""
+    """An allocation the device or the host refused (XLA's RESOURCE_EXHAUSTED, MemoryError);
+    not a full disk (TensorStore says RESOURCE_EXHAUSTED for that too)."""
+    from tcat2m_jax.fs import disk_full
+
+    if disk_full(error):
+        return False
     return isinstance(error, MemoryError) or "RESOURCE_EXHAUSTED" in str(error) or \
         "Out of memory" in str(error)
 

@@ -9,30 +9,79 @@ and the inputs that could hang or flood memory are read here.
     make_dir(path)                      a folder, refused if a symlink stands at its name
     read_small_bytes(path, what, limit)  a regular file's bytes, at most `limit` (no FIFO, device)
     read_small_text(path, what, limit)  the same, as UTF-8 text
+    DiskFullError, disk_full(error)     a write the file system refused for want of space
+    free_space(path) -> str             '12.3 MiB free on FOLDER', for messages
 
 Outputs are written to a fresh temporary name beside the target (created with O_EXCL, so no
 file planted there is ever followed) and renamed over the target: a symlink at the target's
 name is replaced by the new file, never written through, and an interrupted write leaves the
 old file (or none), not half a file. Whether an existing target may be replaced at all is the
 caller's decision (`io/outputs.check_outputs`, `--overwrite`); this module only makes the write
-itself safe. Folders the program composes inside an output folder are never followed through a
-symlink; the output folder the user names may itself be one (their choice).
+itself safe. A write that runs out of space (ENOSPC, or numpy's "N requested and M written")
+becomes one `DiskFullError` naming the target file and the free space; its temporary is removed,
+so a full disk leaves no partial file. Folders the program composes inside an output folder are
+never followed through a symlink; the output folder the user names may itself be one (their choice).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import os
+import shutil
 import stat
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["inside", "make_dir", "read_small_bytes", "read_small_text", "replacing", "save_npy",
-           "save_npz", "taken", "write_bytes", "write_text"]
+__all__ = ["DiskFullError", "disk_full", "format_bytes", "free_space", "inside", "make_dir",
+           "read_small_bytes", "read_small_text", "replacing", "save_npy", "save_npz", "taken",
+           "write_bytes", "write_text"]
 
 DEFAULT_TEXT_LIMIT = 16 * 1024 * 1024  # bytes of one text input (a caption file, a prompt list)
+
+
+class DiskFullError(OSError):
+    """A write refused for want of space: `errno` ENOSPC, `filename` the file or folder, and a
+    `strerror` that says the disk is full and how much is free."""
+
+    def __init__(self, path: str | Path, detail: str = ""):
+        message = f"the disk is full ({free_space(path)})"
+        super().__init__(errno.ENOSPC, message + (f"; {detail}" if detail else ""), str(path))
+
+
+def disk_full(error: BaseException) -> bool:
+    """True for an error that says the file system ran out of space: ENOSPC / EDQUOT, numpy's
+    short write ("N requested and M written"), or a message naming ENOSPC (orbax, TensorStore)."""
+    if isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT):
+        return True
+    text = str(error)
+    return "No space left on device" in text or "os_error_code='28'" in text or \
+        (isinstance(error, OSError) and error.errno is None and " requested and " in text
+         and text.rstrip().endswith("written"))
+
+
+def free_space(path: str | Path) -> str:
+    """'12.3 MiB free on /mount/point/folder': the free space of the file system holding `path` (its
+    nearest existing parent), for messages."""
+    folder = Path(path)
+    while not folder.is_dir() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        free = shutil.disk_usage(folder).free
+    except OSError:
+        return f"unknown space free on {folder}"
+    return f"{format_bytes(free)} free on {folder}"
+
+
+def format_bytes(n: int | float) -> str:
+    """1536 -> '1.5 KiB'."""
+    for unit in ("bytes", "KiB", "MiB", "GiB"):
+        if abs(n) < 1024 or unit == "GiB":
+            return f"{n:.0f} bytes" if unit == "bytes" else f"{n:.1f} {unit}"
+        n /= 1024
+    raise AssertionError("unreachable")
 
 
 def taken(path: str | Path) -> bool:
@@ -81,17 +130,24 @@ def replacing(path: str | Path) -> Iterator[Path]:
     if path.parent.is_symlink() and not path.parent.is_dir():
         raise NotADirectoryError(f"{path}: {path.parent} is a dangling symlink")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:60]}.",
-                                    suffix=f".tmp{path.suffix}")  # writers that go by suffix
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:60]}.",
+                                        suffix=f".tmp{path.suffix}")  # writers that go by suffix
+    except OSError as e:
+        if disk_full(e):
+            raise DiskFullError(path, "nothing was written") from None
+        raise
     os.close(fd)
     tmp = Path(tmp_name)
     try:
         yield tmp
         os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if disk_full(e) and not isinstance(e, DiskFullError):
+            raise DiskFullError(path, "the partial file was removed") from None
         raise
 
 

@@ -16,18 +16,21 @@ trains in a workdir: the loop holds its exclusive lock (`workdir_lock.py`). SIGI
 are turned into a flag checked between steps (never inside one, where the donated state is
 being consumed); the loop then saves a checkpoint and returns with `interrupted=True`. A
 non-finite guarded metric stops the run with `NonFiniteLossError` and no checkpoint is written
-after it, so the newest checkpoint on disk is the last good state.
+after it, so the newest checkpoint on disk is the last good state. A checkpoint the disk cannot
+hold stops the run at that save with one `CheckpointWriteError` naming the folder and its free
+space (`Checkpointer.check`, asked between steps, notices a failed background write); the older
+checkpoints are kept.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import signal
 import threading
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -36,7 +39,7 @@ import jax
 import numpy as np
 
 from tcat2m_jax.io.progress import Progress
-from tcat2m_jax.train.checkpoint import Checkpointer
+from tcat2m_jax.train.checkpoint import Checkpointer, CheckpointWriteError
 from tcat2m_jax.train.logging import MetricsLogger
 from tcat2m_jax.train.workdir_lock import stage_lock
 
@@ -69,7 +72,7 @@ class LoopOptions:
 # interrupts
 
 
-@contextmanager
+@contextlib.contextmanager
 def _interrupt_flag():
     """Within the block, SIGINT/SIGTERM set `flag["signal"]` instead of raising."""
     flag: dict[str, int | None] = {"signal": None}
@@ -120,11 +123,18 @@ def _locked_loop(state, step_fn, batch_fn, workdir, options, eval_fn, on_exit):
             logger = _NullLogger()
             options = dataclasses.replace(options, progress=False)
         try:
-            return _run(state, step_fn, batch_fn, options, eval_fn, ckpt, logger, start, on_exit)
-        finally:
-            logger.close()
-    finally:
-        ckpt.close()
+            out = _run(state, step_fn, batch_fn, options, eval_fn, ckpt, logger, start, on_exit)
+        except BaseException:
+            with contextlib.suppress(OSError):  # e.g. a full disk: the run's own error matters
+                logger.close()
+            raise
+        logger.close()
+    except BaseException:
+        with contextlib.suppress(OSError):
+            ckpt.close()
+        raise
+    ckpt.close()
+    return out
 
 
 def _run(state, step_fn, batch_fn, options, eval_fn, ckpt, logger, start, on_exit):
@@ -200,12 +210,13 @@ def _run(state, step_fn, batch_fn, options, eval_fn, ckpt, logger, start, on_exi
                     logger.write(step, summary["eval"], prefix="val/")
                 if step % options.checkpoint_every == 0:
                     save(step)
+                ckpt.check()  # a background write that failed stops the run here
                 if flag["signal"] is not None:
                     summary["interrupted"] = True
                     summary["signal"] = signal.Signals(flag["signal"]).name
                     flush(step)
                     break
-        except NonFiniteLossError:
+        except (NonFiniteLossError, CheckpointWriteError):
             if progress is not None:
                 progress.close()
             raise
