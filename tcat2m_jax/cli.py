@@ -18,6 +18,7 @@ from pathlib import Path
 
 from tcat2m_jax import cli_checks as checks
 from tcat2m_jax.cli_checks import CLIError
+from tcat2m_jax.config import MAX_MOTIONS_PER_CALL, MAX_SAMPLES_PER_PROMPT, check_num_samples
 from tcat2m_jax.train.workdir_lock import WorkdirLockedError
 
 # Known failures, printed as one line. Bad arguments or input files (a damaged checkpoint is a
@@ -334,6 +335,8 @@ def _load_pipeline(run: Path):
 
 def cmd_generate(args: argparse.Namespace) -> int:
     prompts = _prompts(args)
+    if not args.long:
+        check_num_samples(args.num_samples, len(prompts), name="--num-samples")
     config = checks.run_config(args.run)
     lengths = checks.lengths(args.length, len(prompts), config.data, long=args.long)
     texts = [" / ".join(prompts)] if args.long else \
@@ -717,8 +720,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frames (20 fps), one for all prompts or one each; default: estimated")
     p.add_argument("--seed", type=checks.seed, default=0,
                    help="random seed (same seed and settings, same motion)")
-    p.add_argument("--num-samples", type=_positive_int("--num-samples"), default=1,
-                   help="motions per prompt")
+    p.add_argument("--num-samples", type=_bounded_int("--num-samples", 1, MAX_SAMPLES_PER_PROMPT),
+                   default=1, help=f"motions per prompt (at most {MAX_MOTIONS_PER_CALL} "
+                                   "motions per call)")
     p.add_argument("--long", action="store_true",
                    help="join the prompts into one long motion with generated transitions")
     p.add_argument("--out", type=Path, required=True, help="output directory")

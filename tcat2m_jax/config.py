@@ -574,6 +574,29 @@ def check_fps(fps, *, name: str = "fps") -> float:
     return float(fps)
 
 
+# Motions of one generation call, all generated as one batch and held in memory (about 0.3 MB
+# of features and joints each, plus their GIF and BVH on disk): more is a typo or a job to split.
+MAX_SAMPLES_PER_PROMPT = 1000
+MAX_MOTIONS_PER_CALL = 1000
+
+
+def check_num_samples(num_samples, num_prompts: int = 1, *, name: str = "num_samples") -> int:
+    """`num_samples` if it is an integer in [1, MAX_SAMPLES_PER_PROMPT] and `num_prompts *
+    num_samples` motions are at most MAX_MOTIONS_PER_CALL; ValueError naming `name` otherwise."""
+    import numbers
+
+    if isinstance(num_samples, bool) or not isinstance(num_samples, numbers.Integral) \
+            or not 1 <= int(num_samples) <= MAX_SAMPLES_PER_PROMPT:
+        raise ValueError(f"{name}: expected an integer in [1, {MAX_SAMPLES_PER_PROMPT}] (motions "
+                         f"per prompt), got {num_samples!r}")
+    if num_prompts * int(num_samples) > MAX_MOTIONS_PER_CALL:
+        raise ValueError(f"{name}: {num_prompts} prompt(s) x {int(num_samples)} samples = "
+                         f"{num_prompts * int(num_samples)} motions, expected at most "
+                         f"{MAX_MOTIONS_PER_CALL} per call (split the prompts over several "
+                         "calls)")
+    return int(num_samples)
+
+
 # The longest prompt taken: past it the text encoders read only the first tokens (MiniLM 256,
 # CLIP 77), so a longer prompt would be cut without a word. serve's own limit is lower (300).
 MAX_PROMPT_CHARS = 1000

@@ -27,7 +27,14 @@ import jax.numpy as jnp
 import numpy as np
 from flax import nnx
 
-from tcat2m_jax.config import MAX_PROMPT_CHARS, Config, GenerationConfig, check_prompt, check_seed
+from tcat2m_jax.config import (
+    MAX_PROMPT_CHARS,
+    Config,
+    GenerationConfig,
+    check_num_samples,
+    check_prompt,
+    check_seed,
+)
 from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.own_length import independent_rows, map_at_lengths
@@ -242,9 +249,7 @@ class Pipeline:
         g = self.settings(**settings)
         texts = self._check_texts(texts)
         seed = check_seed(seed)
-        if isinstance(num_samples, bool) or not isinstance(num_samples, int | np.integer) \
-                or num_samples < 1:
-            raise ValueError(f"num_samples: expected an integer >= 1, got {num_samples!r}")
+        num_samples = check_num_samples(num_samples, len(texts))
         if lengths is not None:
             lengths = list(lengths) if not isinstance(lengths, (int, float)) else [lengths]
             if len(lengths) != len(texts):

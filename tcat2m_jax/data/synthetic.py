@@ -51,7 +51,13 @@ from tcat2m_jax.data.phases import PHASES_DIR, PHASES_FILE
 from tcat2m_jax.data.synth_captions import caption_lines
 from tcat2m_jax.data.synth_motions import CATEGORIES, CYCLIC_PHASE, generate_clip, to_kit
 
-__all__ = ["SPLIT_FRACTIONS", "normalization_stats", "write_synthetic_dataset"]
+__all__ = ["MAX_CLIPS_PER_CATEGORY", "SPLIT_FRACTIONS", "estimated_bytes", "normalization_stats",
+           "write_synthetic_dataset"]
+
+# Every clip's features stay in memory until Mean/Std are computed (about 0.1 MB each): 2000
+# clips per action (24,000 clips, above HumanML3D's 14,616) is about 3 GB of memory and 3.5 GB of
+# disk. More is refused, as is a dataset the free space of the output's disk cannot hold.
+MAX_CLIPS_PER_CATEGORY = 2000
 
 SPLIT_FRACTIONS = {"train": 0.8, "val": 0.1, "test": 0.1}
 _MARKER = "synth_categories.json"
@@ -145,6 +151,37 @@ def _stratified_split(ids_by_category: dict[str, list[str]], rng: np.random.Gene
     return {k: sorted(v) for k, v in splits.items()}
 
 
+def estimated_bytes(clips: int, dataset: str = "humanml3d") -> int:
+    """About the bytes `clips` clips take on disk: clips of the middle length (feature frames
+    `[T-1]`: 118 for HumanML3D, 74 for KIT) with their features, joints and phases (float32),
+    a caption file and a file system block's slack for each of the 4 files."""
+    frames, joints = (118, 22) if dataset == "humanml3d" else (74, 21)
+    per_clip = frames * (12 * joints - 1 + 3 * joints + 1) * 4 + 4 * 2048 + 512
+    return clips * per_clip
+
+
+def _check_size(out: Path, clips_per_category: int, num_categories: int, dataset: str) -> None:
+    """Refuse past `MAX_CLIPS_PER_CATEGORY`, or when the disk of `out` cannot hold the estimate."""
+    name = "clips_per_category (--clips-per-category)"
+    clips = clips_per_category * num_categories
+    needed = estimated_bytes(clips, dataset)
+    if clips_per_category > MAX_CLIPS_PER_CATEGORY:
+        raise ValueError(f"{name}: expected at most {MAX_CLIPS_PER_CATEGORY} clips per action, "
+                         f"got {clips_per_category} ({clips} clips, about "
+                         f"{fs.format_bytes(needed)} of disk)")
+    free = shutil.disk_usage(_existing_parent(out)).free
+    if needed > free:
+        raise ValueError(f"{name}: {clips_per_category} clips per action ({clips} clips) need "
+                         f"about {fs.format_bytes(needed)}, more than the "
+                         f"{fs.free_space(out)}; choose fewer clips or another --out")
+
+
+def _existing_parent(path: Path) -> Path:
+    while not path.is_dir() and path != path.parent:
+        path = path.parent
+    return path
+
+
 def _prepare_out_dir(out: Path, overwrite: bool) -> None:
     if out.exists() and not out.is_dir():
         raise ValueError(f"out_dir: {str(out)!r} exists and is not a directory")
@@ -194,6 +231,7 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
         raise ValueError(f"dataset: expected 'humanml3d' or 'kit', got {dataset!r}")
     fps, joints_num = (20.0, 22) if dataset == "humanml3d" else (12.5, 21)
     out = Path(out_dir)
+    _check_size(out, clips_per_category, len(categories), dataset)
     _prepare_out_dir(out, overwrite)
     extract, recover = _feature_fns(dataset)
 

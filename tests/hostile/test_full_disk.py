@@ -131,7 +131,8 @@ def test_a_write_onto_a_full_disk_names_the_file_and_leaves_nothing(small_disk):
 def test_a_write_that_runs_out_midway_removes_the_partial_file(small_disk):
     disk = small_disk("1m")
     target = disk / "big.npy"
-    with pytest.raises(fs.DiskFullError, match=r"the disk is full.*the partial file was removed.*big\.npy"):
+    with pytest.raises(fs.DiskFullError,
+                       match=r"the disk is full.*the partial file was removed.*big\.npy"):
         fs.save_npy(target, np.zeros((2 << 20,), np.uint8))  # 2 MiB onto 1 MiB
     assert list(disk.iterdir()) == []
 
@@ -146,16 +147,33 @@ def test_an_old_file_survives_a_replacement_that_does_not_fit(small_disk):
     assert [p.name for p in disk.iterdir()] == ["keep.txt"]
 
 
-def test_data_synth_onto_a_full_disk_is_one_line_naming_the_file(small_disk, capfd):
+def test_data_synth_onto_a_small_disk_is_refused_before_writing(small_disk, capfd):
     out = small_disk("1m") / "synth"
-    rc = cli.main(["data", "synth", "--out", str(out), "--clips-per-category", "2"])
+    rc = cli.main(["data", "synth", "--out", str(out), "--clips-per-category", "24"])
     err = capfd.readouterr().err
-    assert rc == 1, err
+    assert rc == 2, err
     assert "Traceback" not in err
-    line = err.strip().splitlines()[-1]
-    assert line.startswith(f"tcat2m: error: {out}/") and ": the disk is full (" in line, err
-    assert "requested and" not in err
+    assert err.startswith("tcat2m: error: clips_per_category (--clips-per-category): 24 clips "
+                          "per action (288 clips) need about "), err
+    assert "free on" in err and "choose fewer clips or another --out" in err
+    assert not out.exists() or list(out.rglob("*")) == []
+
+
+def test_data_synth_that_runs_out_midway_names_the_file_and_leaves_no_partial_one(small_disk):
+    """Room for the estimate of one clip (a clip of the middle length), not for the longest:
+    squat's first clip (seed 0) is 195 frames."""
+    from tcat2m_jax.data.synthetic import write_synthetic_dataset
+
+    disk = small_disk("2m")
+    fill_disk(disk, leave=192 * 1024)
+    out = disk / "synth"
+    with pytest.raises(fs.DiskFullError) as info:
+        write_synthetic_dataset(out, clips_per_category=1, categories=("squat",))
+    assert info.value.filename.startswith(str(out / "new_joint_vecs"))
+    assert "the disk is full" in str(info.value) and "the partial file was removed" in \
+        str(info.value)
     assert _leftovers(out) == []
+    assert [p for p in out.rglob("*") if p.is_file()] == []
 
 
 def test_generate_onto_a_full_disk_is_one_line_and_leaves_no_file(small_disk, tmp_path, capfd):
