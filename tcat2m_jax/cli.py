@@ -1045,16 +1045,33 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tcat2m: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except RUN_ERRORS as e:
-        print(f"tcat2m: error: {_one_line(e)}", file=sys.stderr)
+        print(f"tcat2m: error: {_one_line(e, where=_output_of(args))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("tcat2m: interrupted", file=sys.stderr)
         return 130
 
 
-def _one_line(error: BaseException) -> str:
-    """The error's message on one line (an OSError from the system names its file)."""
-    if isinstance(error, OSError) and error.strerror and error.filename is not None:
+def _output_of(args: argparse.Namespace) -> Path | None:
+    """The folder or file the command writes (--out, --workdir), for a full disk's message."""
+    for name in ("out", "workdir"):
+        if isinstance(getattr(args, name, None), Path):
+            return getattr(args, name)
+    return None
+
+
+def _one_line(error: BaseException, *, where: Path | None = None) -> str:
+    """The error's message on one line (an OSError from the system names its file). A full
+    disk that the writer did not name (`fs.DiskFullError` does) is said as such, with the free
+    space of the file's folder, or of `where` (the command's output)."""
+    from tcat2m_jax import fs
+
+    if fs.disk_full(error) and "the disk is full" not in str(error):
+        target = error.filename if isinstance(error, OSError) and error.filename else where
+        said = getattr(error, "strerror", None) or " ".join(str(error).split())[:200]
+        free = f"{fs.free_space(target)}; " if target is not None else ""
+        text = (f"{target}: " if target is not None else "") + f"the disk is full ({free}{said})"
+    elif isinstance(error, OSError) and error.strerror and error.filename is not None:
         text = f"{error.filename}: {error.strerror}"
     else:
         text = str(error) or type(error).__name__

@@ -184,8 +184,9 @@ def test_locked_workdir_and_unwritable_outputs_are_one_line(tmp_path, capsys, mo
 
     monkeypatch.setattr(cli, "cmd_data_synth", full_disk)
     assert cli.main(["data", "synth", "--out", str(tmp_path)]) == 1
-    assert capsys.readouterr().err == (f"tcat2m: error: {tmp_path}/x.npy: No space left on "
-                                       "device\n")
+    err = capsys.readouterr().err  # the file, the free space of its folder, the system's words
+    assert err.startswith(f"tcat2m: error: {tmp_path}/x.npy: the disk is full (") and \
+        err.endswith(f" free on {tmp_path}; No space left on device)\n"), err
 
 
 def test_unexpected_errors_keep_their_traceback(tmp_path, monkeypatch):

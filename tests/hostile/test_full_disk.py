@@ -191,3 +191,16 @@ def test_generate_onto_a_full_disk_is_one_line_and_leaves_no_file(small_disk, tm
     line = err.strip().splitlines()[-1]
     assert line.startswith(f"tcat2m: error: {out}/") and ": the disk is full (" in line, err
     assert not out.exists() or [p for p in out.iterdir()] == []
+
+
+def test_an_unnamed_full_disk_error_is_said_with_the_output_and_its_free_space(tmp_path):
+    """ENOSPC from a writer that names no file (tensorboard, numpy's short write): the CLI says
+    the disk is full and names the command's output folder."""
+    import errno
+
+    line = cli._one_line(OSError(errno.ENOSPC, "No space left on device"), where=tmp_path)
+    assert line.startswith(f"{tmp_path}: the disk is full (") and "free on" in line
+    assert cli._one_line(OSError("31560 requested and 24544 written")).startswith(
+        "the disk is full (31560 requested")
+    assert cli._one_line(OSError(errno.EACCES, "Permission denied", "x")) == \
+        "x: Permission denied"
