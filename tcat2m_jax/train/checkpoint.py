@@ -58,23 +58,22 @@ def _join_orbax_threads(timeout: float = 120.0) -> None:
             thread.join(max(0.0, deadline - time.monotonic()))
 
 
-@contextlib.contextmanager
-def _quiet_closed_loops():
-    """Within the block, drop the 'Event loop is closed' RuntimeErrors that TensorStore's
-    callbacks raise (as unraisable exceptions) when orbax abandons a failed write's event loop;
-    every other unraisable exception goes to the previous hook."""
+def _quiet_closed_loops() -> None:
+    """From the first checkpointer on, drop the 'Event loop is closed' RuntimeErrors that
+    TensorStore's callbacks raise (as unraisable exceptions) when orbax has already closed the
+    event loop of a write (a failed one, or its own shutdown); every other unraisable exception
+    goes to the previous hook. Installed once."""
     previous = sys.unraisablehook
+    if getattr(previous, "_tcat2m_quiet", False):
+        return
 
     def hook(unraisable):
         if not (isinstance(unraisable.exc_value, RuntimeError)
                 and str(unraisable.exc_value) == "Event loop is closed"):
             previous(unraisable)
 
+    hook._tcat2m_quiet = True
     sys.unraisablehook = hook
-    try:
-        yield
-    finally:
-        sys.unraisablehook = previous
 
 
 class _ReportedDiskFull(logging.Filter):
@@ -129,8 +128,7 @@ class Checkpointer:
         self._failed: CheckpointWriteError | None = None
         self._held = _HeldErrors()
         logging.getLogger("absl").addFilter(self._held)
-        self._quiet = contextlib.ExitStack()  # left by `close`
-        self._quiet.enter_context(_quiet_closed_loops())
+        _quiet_closed_loops()
 
     def latest_step(self) -> int | None:
         return self._manager.latest_step()
@@ -313,7 +311,6 @@ class Checkpointer:
                     _join_orbax_threads()
                     self._remove_partial()
                 logging.getLogger("absl").removeFilter(with_errors_held)
-                self._quiet.close()
 
     def __enter__(self) -> Checkpointer:
         return self
