@@ -78,7 +78,7 @@ def test_edit_argument_errors(pipe, source, features, kwargs, match):
     ([80], dict(num_samples=1.5), r"num_samples: expected an integer in \[1, 1000\] \(motions "
                                   r"per prompt\), got 1.5"),
     ([80], dict(num_samples=1001), r"num_samples: expected an integer in \[1, 1000\]"),
-    ([80], dict(steps=0), r"^steps: expected >= 1, got 0"),
+    ([80], dict(steps=0), r"^steps: expected in \[1, 1000\], got 0"),
     ([80], dict(topk_ratio=1.0), r"^topk_ratio: expected in \[0, 1\), got 1.0"),
     ([80], dict(cond_scale=float("nan")), r"cond_scale: expected a finite number, got nan"),
     ([80], dict(guidance=2.0), r"unexpected keyword argument 'guidance'"),
