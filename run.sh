@@ -60,7 +60,7 @@ smoke_benchmarks() {
 # the tiny config, run from outside the source tree: --help, text encoding (MiniLM sentences and
 # the evaluator's offline word vectors), data synth, one training step of every stage, generate,
 # import-official on the torch-written fixture release (tests/io/official_release.py, written by
-# the locked .venv; skipped without ../shared/golden) and a generation from it. Prints what pip
+# the locked .venv from tests/fixtures/golden) and a generation from it. Prints what pip
 # resolved for the package's dependencies (docs/design.md, "Dependencies").
 unlocked() {
   setup
@@ -116,17 +116,13 @@ assert minilm_word_vectorizer(["walk", "jump"]).dim == 384'
       run_step "train-evaluator, 1 step per phase" \
         "$t" train-evaluator --config tiny --data data --workdir ev --evaluator-steps 1 \
         --set evaluator.movement_steps=1 --set evaluator.batch_size=16
-      if [ -d "$repo/../shared/golden" ]; then
-        run_step "the torch-written fixture release (locked .venv)" \
-          bash -c 'cd "$1" && "$2" -m tests.io.official_release "$3"' _ "$repo" "$PY" \
-          "$work/release"
-        run_step "import-official" "$t" import-official release --out imported
-        run_step "generate from the import" \
-          "$t" generate "a person walks forward" --run imported --out gen2 --no-render
-        test -s gen2/index.json
-      else
-        echo "[run.sh] unlocked: import-official skipped: no $repo/../shared/golden" >&2
-      fi
+      run_step "the torch-written fixture release (locked .venv)" \
+        bash -c 'cd "$1" && "$2" -m tests.io.official_release "$3"' _ "$repo" "$PY" \
+        "$work/release"
+      run_step "import-official" "$t" import-official release --out imported
+      run_step "generate from the import" \
+        "$t" generate "a person walks forward" --run imported --out gen2 --no-render
+      test -s gen2/index.json
     ) &
     lane=$!
     trap 'kill "$lane" 2>/dev/null || true' EXIT

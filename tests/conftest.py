@@ -1,7 +1,9 @@
-"""Shared test setup: strict numerics, and paths to the real data and golden fixtures.
+"""Shared test setup: strict numerics, and paths to the golden fixtures and the real data.
 
-`../shared/data` and `../shared/golden` (relative to the repository root) are read when present;
-override with TCAT2M_SHARED_DATA / TCAT2M_GOLDEN. Tests that need them skip cleanly otherwise.
+The golden fixtures (outputs of the official PyTorch modules, `tests/fixtures/golden/README.md`)
+are in the repository, so a clone proves parity on its own; TCAT2M_GOLDEN points the tests at
+another copy. The real HumanML3D files are not: they are read from `../shared/data` (relative to
+the repository root) or TCAT2M_SHARED_DATA, and the tests that need them skip without them.
 """
 
 from __future__ import annotations
@@ -45,25 +47,30 @@ def _test_compilation_cache() -> None:
 
 _test_compilation_cache()
 SHARED_DATA = Path(os.environ.get("TCAT2M_SHARED_DATA", ROOT.parent / "shared" / "data"))
-GOLDEN = Path(os.environ.get("TCAT2M_GOLDEN", ROOT.parent / "shared" / "golden"))
+# The one place that says where the golden fixtures are (every test reads them through it).
+GOLDEN = Path(os.environ.get("TCAT2M_GOLDEN", ROOT / "tests" / "fixtures" / "golden"))
 
 
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """`../shared/data` (real HumanML3D files); skips when absent."""
     if not SHARED_DATA.is_dir():
-        pytest.skip(f"real reference data not found at {SHARED_DATA}")
+        pytest.skip(f"the real HumanML3D files are not at {SHARED_DATA}: put the folder (with "
+                    "humanml3d/, captions/, glove/, kit/) there, beside the repository as "
+                    "../shared/data, or point TCAT2M_SHARED_DATA at it")
     return SHARED_DATA
 
 
 @pytest.fixture(scope="session")
 def golden():
-    """`golden(name)` -> dict of the arrays of `../shared/golden/NAME.npz`; skips when absent."""
+    """`golden(name)` -> dict of the arrays of `tests/fixtures/golden/NAME.npz` (`GOLDEN`)."""
 
     def load(name: str) -> dict[str, np.ndarray]:
         path = GOLDEN / f"{name}.npz"
         if not path.is_file():
-            pytest.skip(f"golden fixture not found: {path}")
+            if "TCAT2M_GOLDEN" not in os.environ:  # the repository's own copy: never skipped
+                pytest.fail(f"golden fixture missing from the repository: {path}")
+            pytest.skip(f"golden fixture not found: {path} (TCAT2M_GOLDEN)")
         with np.load(path, allow_pickle=False) as f:
             return {k: f[k] for k in f.files}
 

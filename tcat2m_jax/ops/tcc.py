@@ -36,7 +36,7 @@ them): pairs ~ 4 (B N)^2 D + 12 B^2 N^3; gram ~ 4 (B N)^2 D + 12 P (L - 1) N^3; 
 B = 256, N = 16) plus per-cycle buffers of P N^2 (chunk with `chunk_size` to cap them); direct
 O(P N D).
 
-Official code semantics (`shared/golden/README.md`, section "TCC"): l2 similarity as
+Official code semantics (`tests/fixtures/golden/README.md`, section "TCC"): l2 similarity as
 |a|^2 + |b|^2 - 2 a.b clamped at >= 0 (the stochastic path does not clamp; the clamp only acts
 where the squared distance is ~0); `cosine` is the raw dot product (L2-normalise the embeddings
 with `normalize_embeddings=True` to make it a cosine). The official all-pairs batch is

@@ -5,7 +5,7 @@ steps) and the start steps, these functions return one loss value per start step
 (a mean over valid steps and cycles) is the caller's: `tcat2m_jax.ops.tcc`.
 
 Semantics follow the official TCA-T2M PyTorch code (`models/vq/tcc/losses.py`, as described in
-`shared/golden/README.md`, section "TCC"), itself a port of google-research TCC:
+`tests/fixtures/golden/README.md`, section "TCC"), itself a port of google-research TCC:
 label smoothing as `F.cross_entropy(label_smoothing=...)` (target = onehot * (1 - s) + s / N),
 variance terms written on `log(var + 1e-8)` (1e-8: `variance_eps`'s default), Huber as
 `F.huber_loss(delta)`.

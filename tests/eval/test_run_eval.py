@@ -3,7 +3,7 @@
 The run is trained for a few steps on the synthetic dataset (as tests/test_end_to_end.py); the
 evaluator is a randomly initialised `T2MEvaluator` at small sizes, saved as an `.npz` in the
 official `finest.tar` key layout (the importer's names, `io/import_evaluator.py`); the GloVe
-vectors are random over the real vocabulary (`/work/shared/data/glove`) when present, else over
+vectors are random over the real vocabulary (`../shared/data/glove`) when present, else over
 a tiny vocabulary of the synthetic captions. The numbers are meaningless; the tests check the
 structure, determinism, and contracts that hold for any weights (ground truth against itself:
 FID 0, MPJPE 0, the same R-precision as the ground truth)."""
@@ -78,11 +78,11 @@ def _export_evaluator(ev: T2MEvaluator) -> dict[str, np.ndarray]:
 
 def _glove(root, data_dir):
     """A GloVe folder with random 300-d vectors (the real vocabulary when available)."""
-    from pathlib import Path
+    from tests.conftest import SHARED_DATA
 
     glove = root / "glove"
     glove.mkdir()
-    shared = Path("/work/shared/data/glove")
+    shared = SHARED_DATA / "glove"
     if (shared / "our_vab_words.pkl").is_file() and (shared / "our_vab_idx.pkl").is_file():
         for name in ("our_vab_words.pkl", "our_vab_idx.pkl"):
             shutil.copy(shared / name, glove / name)

@@ -62,7 +62,7 @@ def test_reads_the_official_trainers_checkpoints(golden, tmp_path, name):
     """The files torch wrote as the official trainers save them (state_dicts, AdamW / Adam
     `optimizer.state_dict()` and `MultiStepLR.state_dict()` after 4 steps): every entry as
     torch saw it (manifest.json's `torch_view`), the weights equal to the golden ones."""
-    golden("rvqvae_frb")  # skips without ../shared/golden
+    golden("rvqvae_frb")
     want = manifest()["files"][name]["torch_view"]
     obj = read_torch_file(rebuild(name, tmp_path / name, GOLDEN))
     assert sorted(obj) == want["keys"]

@@ -2,9 +2,9 @@
 
     write_release(root, golden, *, dataset="t2m", kcb=True, frb_flag=True, length=True)
         -> root (SRC for `tcat2m import-official`)
-    python -m tests.io.official_release OUT   (the HumanML3D-like one, from ../shared/golden)
+    python -m tests.io.official_release OUT   (the HumanML3D-like one, from tests/fixtures/golden)
 
-Weights are the golden fixtures' (`../shared/golden`, the official modules' own): the tokenizer
+Weights are the golden fixtures' (`tests/fixtures/golden`, the official modules' own): the tokenizer
 from rvqvae_frb.npz (its refine_* tensors always, as the official RVQVAE builds them; dropped
 for a MoMask-like tokenizer with `kcb=False, frb_flag=None`), the masked transformer from
 mtrans_text.npz, the residual transformer from rtrans_text_shareweight.npz, the length

@@ -1,6 +1,6 @@
 """`tcat2m import-official`: official release folders -> run directories, parity through the run.
 
-Expected values: `out/*` of the golden fixtures (`../shared/golden`, produced by the official
+Expected values: `out/*` of the golden fixtures (`tests/fixtures/golden`, produced by the official
 TCA-T2M modules, Giat995/TCA-T2M @ 2afa644, torch 2.13.0 CPU, float32), whose `param/*` are the
 weights of the fixture release (tests/io/official_release.py). Tolerance: 1e-4 of the largest
 reference value (the issue's bar), for every output; measured in docs/official_import.md.

@@ -26,7 +26,7 @@ _root = jax.jit(recover_root_rot_pos)
 @pytest.mark.parametrize("name,joints", [("ric_J22", 22), ("ric_J21", 21)])
 def test_golden_parity(golden, name, joints):
     # Expected values: official utils/motion_process.py::recover_from_ric / recover_root_rot_pos
-    # (Giat995/TCA-T2M @2afa644, torch 2.13.0 CPU, float32), see ../shared/golden/README.md.
+    # (Giat995/TCA-T2M @2afa644, torch 2.13.0 CPU, float32), see tests/fixtures/golden/README.md.
     g = golden(name)
     assert int(g["cfg/joints_num"]) == joints
     out = _recover(g["in/data"], joints)

@@ -1,6 +1,6 @@
 """Contract tests of `tcat2m_jax.ops.quantize`.
 
-Golden fixtures (`../shared/golden/quant_*.npz`) come from the official PyTorch
+Golden fixtures (`tests/fixtures/golden/quant_*.npz`) come from the official PyTorch
 `QuantizeEMAReset` / `ResidualVQ` (Giat995/TCA-T2M @ 2afa644, torch 2.13.0 CPU); their layout is
 (N, D, T) and ours [N, T, D], hence the transposes.
 """

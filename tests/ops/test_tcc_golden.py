@@ -1,6 +1,6 @@
 """Parity of `tcat2m_jax.ops.tcc` with the official PyTorch TCC loss on the golden fixtures.
 
-Expected values: `../shared/golden/tcc_*.npz`, produced by running the official TCA-T2M code
+Expected values: `tests/fixtures/golden/tcc_*.npz`, produced by running the official TCA-T2M code
 (Giat995/TCA-T2M @ 2afa644, torch 2.13.0+cpu; see the golden README, section "TCC"):
 `compute_alignment_loss` (deterministic all-pairs path), its stochastic path with the recorded
 start frames `in/n_idx`, and `align_pair_of_sequences`. Loss and autograd gradient, float32 and
