@@ -4,19 +4,21 @@
         -> root (SRC for `tcat2m import-official`)
     python -m tests.io.official_release OUT   (the HumanML3D-like one, from tests/fixtures/golden)
 
-Weights are the golden fixtures' (`tests/fixtures/golden`, the official modules' own): the tokenizer
-from rvqvae_frb.npz (its refine_* tensors always, as the official RVQVAE builds them; dropped
-for a MoMask-like tokenizer with `kcb=False, frb_flag=None`), the masked transformer from
-mtrans_text.npz, the residual transformer from rtrans_text_shareweight.npz, the length
-estimator from length_estimator.npz, the T2M evaluator (`text_mot_match/model/finest.tar`) from
-eval_wrapper_motion_emb.npz + eval_text_enc.npz. In a HumanML3D-like folder every checkpoint of
-those weights is the file torch wrote as the official trainers save it, optimizer and scheduler
-state included (tests/fixtures/torch/release/, put back together by
-tests/fixtures/release_checkpoints.py). KIT-like folders cut the 263-wide axes to 251 (weights
-then have no golden outputs; they test the import, not parity) and, like the MoMask-like
-tokenizer, are written by `write_torch_file` (weights and `ep`/`total_it` only). The CLIP file
-is a 1-layer, width-8 text tower in OpenAI's key names with the full 49408-token vocabulary,
-written by `write_torch_file`.
+Weights are the golden fixtures' (`tests/fixtures/golden`, the official modules' own): the
+tokenizer from rvqvae_frb.npz (its refine_* tensors always, as the official RVQVAE builds them;
+dropped for a MoMask-like tokenizer with `kcb=False, frb_flag=None`), the masked transformer from
+mtrans_text.npz, the residual transformer from rtrans_text_shareweight.npz, the length estimator
+from length_estimator.npz, the T2M evaluator (`text_mot_match/model/finest.tar`) from
+eval_wrapper_motion_emb.npz + eval_text_enc.npz. The tokenizer's `meta/mean.npy`, `std.npy` are
+HumanML3D's Mean/Std (`../shared/data`) when present, else (and for KIT-like folders) a fixed
+random stand-in: the import copies them and the tests compare with what was written. In a
+HumanML3D-like folder every checkpoint of those weights is the file torch wrote as the official
+trainers save it, optimizer and scheduler state included (tests/fixtures/torch/release/, put back
+together by tests/fixtures/release_checkpoints.py). KIT-like folders cut the 263-wide axes to 251
+(weights then have no golden outputs; they test the import, not parity) and, like the MoMask-like
+tokenizer, are written by `write_torch_file` (weights and `ep`/`total_it` only). The CLIP file is
+a 1-layer, width-8 text tower in OpenAI's key names with the full 49408-token vocabulary, written
+by `write_torch_file`.
 """
 
 from __future__ import annotations
@@ -100,10 +102,11 @@ def write_release(root: Path, golden, *, dataset: str = "t2m", kcb: bool = True,
     else:
         write_torch_file(vq_ckpt, {"vq_model": vq_state, "ep": 50, "total_it": 30000,
                                    "opt": Namespace(vq_opt)})
-    if dataset == "t2m":
-        mean = np.load(SHARED_DATA / "humanml3d" / "Mean.npy").astype(np.float32)
-        std = np.load(SHARED_DATA / "humanml3d" / "Std.npy").astype(np.float32)
-    else:
+    real = SHARED_DATA / "humanml3d"
+    if dataset == "t2m" and (real / "Mean.npy").is_file() and (real / "Std.npy").is_file():
+        mean = np.load(real / "Mean.npy").astype(np.float32)
+        std = np.load(real / "Std.npy").astype(np.float32)
+    else:  # KIT-like, or a clone without ../shared/data: the import copies whatever is there
         rng = np.random.default_rng(1)
         mean, std = rng.standard_normal(dim).astype(np.float32), \
             (0.5 + rng.random(dim)).astype(np.float32)

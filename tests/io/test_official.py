@@ -60,7 +60,8 @@ def test_import_writes_a_run_that_matches_the_official_modules(t2m_run, golden, 
     np.testing.assert_array_equal(codes, g["out/encode_code_idx"])
     recon = jax.jit(lambda c: vq.decode_codes(c, pipe.codebook))(codes)
     assert _rel(recon, g["out/x_out"]) <= 1e-4
-    decoded = pipe._decode(np.asarray(g["in/code_indices"]))  # de-normalised by meta/
+    indices = np.asarray(g["in/code_indices"])  # [B, N, Q], every row N tokens long
+    decoded = pipe._decode(indices, np.full(indices.shape[0], indices.shape[1]))  # de-normalised
     mean, std = np.load(run / "meta" / "mean.npy"), np.load(run / "meta" / "std.npy")
     assert _rel(decoded, g["out/forward_decoder"] * std + mean) <= 1e-4
     # Masked transformer (read from the file torch wrote): logits [B, N, K] vs official [B, K, N].
