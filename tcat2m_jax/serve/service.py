@@ -24,6 +24,8 @@ from tcat2m_jax.config import MAX_SEED
 from tcat2m_jax.motion.skeleton import get_skeleton
 from tcat2m_jax.pipeline import Motions, Pipeline, _bucket  # the pipeline's length buckets
 from tcat2m_jax.serve.validation import (
+    COND_SCALE_RENAMED,
+    OLD_COND_SCALE,
     EditRequest,
     GenerateRequest,
     Limits,
@@ -80,8 +82,8 @@ class Service:
             "length": {"min": data.min_motion_length, "max": data.max_motion_length,
                        "multiple_of": data.unit_length,
                        "estimate": self.pipe._length is not None},
-            "guidance_scale": {"default": g.cond_scale, "min": self.limits.min_guidance,
-                               "max": self.limits.max_guidance},
+            "cond_scale": {"default": g.cond_scale, "min": self.limits.min_cond_scale,
+                           "max": self.limits.max_cond_scale},
             "limits": self.limits.as_dict(), "formats": self.info_formats(),
         }
 
@@ -122,8 +124,8 @@ class Service:
 
     # -- requests -----------------------------------------------------------------------------
 
-    def _settings(self, guidance_scale: float | None) -> dict:
-        return {} if guidance_scale is None else {"cond_scale": guidance_scale}
+    def _settings(self, req: GenerateRequest | EditRequest) -> dict:
+        return {} if req.cond_scale is None else {"cond_scale": req.cond_scale}
 
     def generate(self, req: GenerateRequest, seed: int) -> dict:
         t0 = time.perf_counter()
@@ -131,11 +133,11 @@ class Service:
         try:
             motions = self.pipe.generate([req.prompt], lengths, seed=seed,
                                          num_samples=req.num_samples,
-                                         **self._settings(req.guidance_scale))
+                                         **self._settings(req))
         except ValueError as e:  # e.g. no length estimator in this run
             raise RequestError(400, str(e)) from None
-        return self._answer(motions, req.prompt, seed, req.guidance_scale, req.encoding,
-                            estimated=req.length is None, seconds=time.perf_counter() - t0)
+        return self._answer(motions, req, seed, estimated=req.length is None,
+                            seconds=time.perf_counter() - t0)
 
     def edit(self, req: EditRequest, seed: int) -> dict:
         t0 = time.perf_counter()
@@ -144,16 +146,16 @@ class Service:
             raise RequestError(400, f"end: {req.end} is past the motion's {len(features)} frames")
         try:
             motions = self.pipe.edit(features, req.prompt, start=req.start, end=req.end,
-                                     seed=seed, **self._settings(req.guidance_scale))
+                                     seed=seed, **self._settings(req))
         except ValueError as e:  # e.g. a range longer than one generation window
             raise RequestError(400, str(e)) from None
-        out = self._answer(motions, req.prompt, seed, req.guidance_scale, req.encoding,
-                           estimated=False, seconds=time.perf_counter() - t0)
+        out = self._answer(motions, req, seed, estimated=False, seconds=time.perf_counter() - t0)
         out.update(start=req.start, end=req.end)
         return out
 
-    def _answer(self, motions: Motions, prompt: str, seed: int, guidance: float | None,
-                encoding: str, *, estimated: bool, seconds: float) -> dict:
+    def _answer(self, motions: Motions, req: GenerateRequest | EditRequest, seed: int, *,
+                estimated: bool, seconds: float) -> dict:
+        prompt, encoding = req.prompt, req.encoding
         motion_id = self._keep(motions, prompt)
         samples = []
         for i in range(len(motions)):
@@ -165,10 +167,13 @@ class Service:
                 "downloads": {f: f"/api/motions/{motion_id}/{i}.{f}" for f in self.info_formats()},
             })
         g = self.pipe.config.generation
-        return {"id": motion_id, "prompt": prompt, "seed": seed,
-                "guidance_scale": g.cond_scale if guidance is None else guidance,
-                "fps": motions.fps, "skeleton": motions.skeleton, "encoding": encoding,
-                "samples": samples, "seconds": round(seconds, 4)}
+        cond_scale = g.cond_scale if req.cond_scale is None else req.cond_scale
+        out = {"id": motion_id, "prompt": prompt, "seed": seed, "cond_scale": cond_scale,
+               "fps": motions.fps, "skeleton": motions.skeleton, "encoding": encoding,
+               "samples": samples, "seconds": round(seconds, 4)}
+        if req.old_name:  # answered under the name asked for, and told of the new one
+            out.update({OLD_COND_SCALE: cond_scale, "deprecated": [COND_SCALE_RENAMED]})
+        return out
 
     def info_formats(self) -> list[str]:
         """The download formats this installation writes (mp4 needs the video extra)."""

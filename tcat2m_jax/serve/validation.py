@@ -44,8 +44,8 @@ class Limits:
 
     max_prompt_chars: int = 300
     max_samples: int = 8
-    min_guidance: float = 0.0
-    max_guidance: float = 20.0
+    min_cond_scale: float = 0.0
+    max_cond_scale: float = 20.0
     max_body_bytes: int = 16 * 1024 * 1024
     max_edit_frames: int = 2000  # frames of a motion sent to /api/edit
 
@@ -58,23 +58,38 @@ class Limits:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
+# The old name of `cond_scale` in requests, accepted for one release (answers say so).
+OLD_COND_SCALE = "guidance_scale"
+COND_SCALE_RENAMED = (f"{OLD_COND_SCALE}: renamed cond_scale (the name of the CLI, the Python API "
+                      f"and the config); the old name is accepted until the next release")
+
+
 @dataclass(frozen=True, kw_only=True)
-class GenerateRequest:
+class _Guided:
+    cond_scale: float | None  # classifier-free guidance of the masked transformer; None: the run's
+    old_name: bool  # sent as `guidance_scale` (deprecated)
+
+    @property
+    def guidance_scale(self) -> float | None:
+        """Deprecated: `cond_scale` (removed with the request field's old name)."""
+        return self.cond_scale
+
+
+@dataclass(frozen=True, kw_only=True)
+class GenerateRequest(_Guided):
     prompt: str
     length: int | None  # frames (a multiple of the unit length), None: estimated
     seed: int | None  # None: the server picks one and returns it
-    guidance_scale: float | None  # None: the run's
     num_samples: int
     encoding: str
 
 
 @dataclass(frozen=True, kw_only=True)
-class EditRequest:
+class EditRequest(_Guided):
     prompt: str
     start: int
     end: int
     seed: int | None
-    guidance_scale: float | None
     encoding: str
     features: np.ndarray | None  # [T, F] sent by the client, or
     motion: tuple[str, int] | None  # (id, sample) of a motion this server generated
@@ -202,16 +217,22 @@ def _seed(doc: dict) -> int | None:
         raise RequestError(400, str(e)) from None
 
 
-def _guidance(doc: dict, limits: Limits) -> float | None:
-    value = doc.get("guidance_scale")
+def _cond_scale(doc: dict, limits: Limits) -> dict:
+    """`cond_scale` (or its old name `guidance_scale`) -> the request's `_Guided` fields; errors
+    name the field the client sent."""
+    if "cond_scale" in doc and OLD_COND_SCALE in doc:
+        raise RequestError(400, f"cond_scale/{OLD_COND_SCALE}: expected one ({OLD_COND_SCALE} is "
+                                "the old name of cond_scale)")
+    name = OLD_COND_SCALE if OLD_COND_SCALE in doc else "cond_scale"
+    value = doc.get(name)
     if value is None:
-        return None
+        return {"cond_scale": None, "old_name": name == OLD_COND_SCALE}
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise RequestError(400, f"guidance_scale: expected a number, got {value!r}")
-    if not limits.min_guidance <= value <= limits.max_guidance:
-        raise RequestError(400, f"guidance_scale: expected a number in [{limits.min_guidance:g}, "
-                                f"{limits.max_guidance:g}], got {value!r}")
-    return float(value)
+        raise RequestError(400, f"{name}: expected a number, got {value!r}")
+    if not limits.min_cond_scale <= value <= limits.max_cond_scale:
+        raise RequestError(400, f"{name}: expected a number in [{limits.min_cond_scale:g}, "
+                                f"{limits.max_cond_scale:g}], got {value!r}")
+    return {"cond_scale": float(value), "old_name": name == OLD_COND_SCALE}
 
 
 def _encoding(doc: dict) -> str:
@@ -224,8 +245,10 @@ def _encoding(doc: dict) -> str:
 
 def check_generate(doc: dict, data: DataConfig, limits: Limits) -> GenerateRequest:
     """`POST /api/generate`: {"prompt", "length" (frames or "estimate"; default "estimate"),
-    "seed", "guidance_scale", "num_samples" (1), "encoding" ("base64")}."""
-    _only(doc, ("prompt", "length", "seed", "guidance_scale", "num_samples", "encoding"))
+    "seed", "cond_scale" (the run's; `guidance_scale`, its old name, is accepted for one release),
+    "num_samples" (1), "encoding" ("base64")}."""
+    _only(doc, ("prompt", "length", "seed", "cond_scale", "num_samples", "encoding",
+                OLD_COND_SCALE))
     prompt = _prompt(doc, limits)
     length = doc.get("length", "estimate")
     if length is None or length == "estimate":
@@ -239,17 +262,16 @@ def check_generate(doc: dict, data: DataConfig, limits: Limits) -> GenerateReque
         except ValueError as e:
             raise RequestError(400, str(e)) from None
     num_samples = _integer(doc, "num_samples", 1, lo=1, hi=limits.max_samples)
-    return GenerateRequest(prompt=prompt, length=frames, seed=_seed(doc),
-                           guidance_scale=_guidance(doc, limits), num_samples=num_samples,
-                           encoding=_encoding(doc))
+    return GenerateRequest(prompt=prompt, length=frames, seed=_seed(doc), num_samples=num_samples,
+                           encoding=_encoding(doc), **_cond_scale(doc, limits))
 
 
 def check_edit(doc: dict, data: DataConfig, limits: Limits) -> EditRequest:
     """`POST /api/edit`: {"prompt", "start", "end" (frames [start, end) to regenerate), and
     either "features" (the [T, F] motion, an encoded array) or "motion": {"id", "sample"} (one
-    this server generated); "seed", "guidance_scale", "encoding" as for generate}."""
-    _only(doc, ("prompt", "start", "end", "features", "motion", "seed", "guidance_scale",
-                "encoding"))
+    this server generated); "seed", "cond_scale", "encoding" as for generate}."""
+    _only(doc, ("prompt", "start", "end", "features", "motion", "seed", "cond_scale",
+                "encoding", OLD_COND_SCALE))
     prompt = _prompt(doc, limits)
     for name in ("start", "end"):
         if name not in doc:
@@ -275,8 +297,8 @@ def check_edit(doc: dict, data: DataConfig, limits: Limits) -> EditRequest:
     else:
         motion = check_motion_ref(doc["motion"])
     return EditRequest(prompt=prompt, start=start, end=end, seed=_seed(doc),
-                       guidance_scale=_guidance(doc, limits), encoding=_encoding(doc),
-                       features=features, motion=motion)
+                       encoding=_encoding(doc), features=features, motion=motion,
+                       **_cond_scale(doc, limits))
 
 
 def check_motion_ref(ref) -> tuple[str, int]:

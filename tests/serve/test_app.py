@@ -79,6 +79,22 @@ def test_generate_returns_what_the_python_api_returns(live):
     np.testing.assert_array_equal(joints, jts)
 
 
+def test_cond_scale_is_answered_and_the_old_name_is_answered_as_deprecated(live):
+    status, info = live.json("/api/health")
+    assert info["cond_scale"] == {"default": live.pipe.config.generation.cond_scale,
+                                  "min": 0.0, "max": 20.0}
+    body = {"prompt": "a person walks forward", "length": 40, "seed": 3}
+    status, doc = live.json("/api/generate", {**body, "cond_scale": 2})
+    assert status == 200 and doc["cond_scale"] == 2.0
+    assert "guidance_scale" not in doc and "deprecated" not in doc
+    status, old = live.json("/api/generate", {**body, "guidance_scale": 2})
+    assert status == 200 and old["cond_scale"] == old["guidance_scale"] == 2.0
+    assert old["deprecated"] == [
+        "guidance_scale: renamed cond_scale (the name of the CLI, the Python API and the config); "
+        "the old name is accepted until the next release"]
+    assert old["samples"][0]["joints"] == doc["samples"][0]["joints"]  # the same request
+
+
 def test_generate_estimates_lengths_picks_seeds_and_returns_several_samples(live):
     status, doc = live.json("/api/generate", {"prompt": "someone jumps", "num_samples": 3,
                                               "encoding": "lists"})

@@ -38,6 +38,24 @@ def test_generate_defaults_and_rounding():
     assert check_generate({"prompt": "x", "length": "estimate"}, DATA, LIMITS).length is None
 
 
+def test_cond_scale_and_its_old_name_guidance_scale():
+    for check, doc in ((check_generate, {"prompt": "x"}),
+                       (check_edit, {"prompt": "x", "start": 0, "end": 40,
+                                     "motion": {"id": "0123456789abcdef"}})):
+        req = check({**doc, "cond_scale": 2.5}, DATA, LIMITS)
+        assert (req.cond_scale, req.old_name) == (2.5, False)
+        req = check({**doc, "guidance_scale": 2.5}, DATA, LIMITS)  # accepted for one release
+        assert (req.cond_scale, req.old_name) == (2.5, True)
+        assert (check(doc, DATA, LIMITS).cond_scale, check(doc, DATA, LIMITS).old_name) == \
+            (None, False)
+        e = refused(check, {**doc, "cond_scale": 2, "guidance_scale": 2}, DATA, LIMITS)
+        assert e.status == 400 and "cond_scale/guidance_scale: expected one" in e.message
+        e = refused(check, {**doc, "cond_scale": 21}, DATA, LIMITS)
+        assert e.message.startswith("cond_scale: expected a number in [0, 20], got 21")
+        e = refused(check, {**doc, "cond_scale": True}, DATA, LIMITS)
+        assert e.message.startswith("cond_scale: expected a number, got True")
+
+
 @pytest.mark.parametrize("doc, message", [
     ({}, "prompt: required"),
     ({"prompt": 3}, "prompt: expected a string, got int"),

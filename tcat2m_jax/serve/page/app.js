@@ -200,7 +200,7 @@ async function run(label, request) {
     showSamples(doc);
     const s = doc.samples[0];
     setStatus(`"${doc.prompt}": ${s.length} frames${s.estimated_length ? " (estimated)" : ""}, `
-              + `seed ${doc.seed}, guidance ${doc.guidance_scale}; model ${doc.seconds.toFixed(2)} s, `
+              + `seed ${doc.seed}, cond_scale ${doc.cond_scale}; model ${doc.seconds.toFixed(2)} s, `
               + `total ${((performance.now() - t0) / 1000).toFixed(2)} s`, "playing");
   } catch (error) {
     setStatus(String(error.message || error), "error");
@@ -215,7 +215,7 @@ $("generate-form").addEventListener("submit", (event) => {
     prompt: $("prompt").value,
     length: $("estimate").checked ? "estimate" : Number($("length").value),
     seed: $("random-seed").checked ? null : Number($("seed").value),
-    guidance_scale: Number($("guidance").value),
+    cond_scale: Number($("cond-scale").value),
     num_samples: Number($("samples").value),
   };
   run("generating", () => api("/api/generate", body));
@@ -229,7 +229,7 @@ $("edit").addEventListener("click", () => {
     end: Number($("edit-end").value),
     motion: { id: m.doc.id, sample: state.sample },
     seed: $("random-seed").checked ? null : Number($("seed").value),
-    guidance_scale: Number($("guidance").value),
+    cond_scale: Number($("cond-scale").value),
   };
   run(`editing frames ${body.start}-${body.end}`, () => api("/api/edit", body));
 });
@@ -270,8 +270,8 @@ async function start() {
     $("length").step = String(info.length.multiple_of);
     $("length").min = String(info.length.min);
     $("length").max = String(info.length.max);
-    $("guidance").value = String(info.guidance_scale.default);
-    $("guidance").max = String(info.guidance_scale.max);
+    $("cond-scale").value = String(info.cond_scale.default);
+    $("cond-scale").max = String(info.cond_scale.max);
     $("samples").max = String(info.limits.max_samples);
     $("estimate").disabled = !info.length.estimate;
     $("prompt").maxLength = info.limits.max_prompt_chars;
