@@ -36,6 +36,7 @@ from tcat2m_jax.nn.attention import TransformerEncoderLayer
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.ops.sampling import classifier_free_guidance
 
 _normal = nnx.initializers.normal(0.02)
 
@@ -184,13 +185,14 @@ class MaskTransformer(nnx.Module):
 
     def guided_logits(self, ids: jax.Array, cond: jax.Array, padding_mask: jax.Array, *,
                       cond_scale: float, cond_mask: jax.Array | None = None) -> jax.Array:
-        """uncond + cond_scale * (cond - uncond), both halves in one batched pass."""
+        """uncond + cond_scale * (cond - uncond) (`ops.sampling.classifier_free_guidance`), both
+        halves in one batched pass."""
         b = ids.shape[0]
         two = lambda a: None if a is None else jnp.concatenate([a, a], axis=0)  # noqa: E731
         drop = jnp.concatenate([jnp.zeros((b,), bool), jnp.ones((b,), bool)])
         out = self.logits(two(ids), two(cond), two(padding_mask), force_mask=drop,
                           cond_mask=two(cond_mask))
-        return out[b:] + cond_scale * (out[:b] - out[b:])
+        return classifier_free_guidance(out[:b], out[b:], cond_scale)
 
     def decode_fn(self, cond: jax.Array, cond_mask: jax.Array | None = None):
         """The `(ids [R, N], drop_cond [R]) -> logits` callback of `masked_decode`: row r is
