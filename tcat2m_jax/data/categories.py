@@ -3,15 +3,15 @@
 The paper groups HumanML3D into 110 categories and KIT-ML into 52 "derived from textual
 descriptions" without publishing how; this is our reproducible, inspectable rule:
 
-1. Per caption, the verbs: the `VERB` tokens of the HumanML3D `lemma/POS` tags, or of the
-   fallback tagger (`pos.tag_caption`) when a caption has no tags. Lemmas are re-lemmatised
-   (`pos.lemmatize_verb`, a no-op on lemmas) and mapped to canonical actions by `SYNONYMS`
-   (stroll/stride/march -> walk, jog/sprint -> run, hop/leap -> jump, ...; unlisted verbs are
-   their own action). After a light verb ("does a squat", "performs a cartwheel") the action
-   noun that follows is the action; "stands up" / "gets up" is `stand_up` (`_PHRASAL`), while
-   "stands" alone is background. Verbs in `IGNORED_VERBS` (be, have, seem, start, ...) are
-   no action; verbs in `BACKGROUND_VERBS` (stand, move, go, hold, ...) count only for a clip
-   whose captions name nothing else.
+1. Per caption, the verbs: the `VERB` tokens of the HumanML3D `lemma/POS` tags, or of the fallback
+   tagger (`part_of_speech.tag_caption`) when a caption has no tags. Lemmas are re-lemmatised
+   (`part_of_speech.lemmatize_verb`, a no-op on lemmas) and mapped to canonical actions by
+   `SYNONYMS` (stroll/stride/march -> walk, jog/sprint -> run, hop/leap -> jump, ...; unlisted
+   verbs are their own action). After a light verb ("does a squat", "performs a cartwheel") the
+   action noun that follows is the action; "stands up" / "gets up" is `stand_up` (`_PHRASAL`),
+   while "stands" alone is background. Verbs in `IGNORED_VERBS` (be, have, seem, start, ...) are no
+   action; verbs in `BACKGROUND_VERBS` (stand, move, go, hold, ...) count only for a clip whose
+   captions name nothing else.
 2. Per clip, its actions ranked by: foreground before background, the number of its captions
    that mention the action (descending), the first mention (caption order, then word order),
    then the name. The rank is deterministic given the caption file.
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from tcat2m_jax import fs
-from tcat2m_jax.data import pos
+from tcat2m_jax.data import part_of_speech
 from tcat2m_jax.data.captions import Caption, clip_id, group_by_span, read_caption_file
 
 OTHER = "other"
@@ -116,12 +116,12 @@ _LIGHT_SKIP_POS = frozenset({"DET", "ADJ", "NUM", "ADV", "PRON"})
 
 def canonical_action(lemma: str) -> str:
     """The canonical action of a verb lemma (itself when it has no synonym entry)."""
-    lemma = pos.lemmatize_verb(lemma)
+    lemma = part_of_speech.lemmatize_verb(lemma)
     return SYNONYMS.get(lemma, lemma)
 
 
 def _tagged(caption: Caption) -> list[tuple[str, str]]:
-    tokens = caption.tokens or pos.tag_caption(caption.text)
+    tokens = caption.tokens or part_of_speech.tag_caption(caption.text)
     out: list[tuple[str, str]] = []
     for token in tokens:
         word, _, tag = token.rpartition("/")
@@ -140,15 +140,15 @@ def caption_actions(caption: Caption) -> list[str]:
     for i, (word, tag) in enumerate(tokens):
         if tag != "VERB":
             continue
-        lemma = pos.lemmatize_verb(word)
+        lemma = part_of_speech.lemmatize_verb(word)
         if lemma in LIGHT_VERBS:
             # "does a squat", "performs a cartwheel": the action noun that follows.
             for next_word, next_tag in tokens[i + 1 : i + 4]:
                 if next_tag in _LIGHT_SKIP_POS:
                     continue
-                noun = pos.lemmatize_noun(next_word) if next_tag == "NOUN" else next_word
+                noun = part_of_speech.lemmatize_noun(next_word) if next_tag == "NOUN" else next_word
                 if noun in ACTION_NOUNS or (next_tag == "VERB" and noun not in IGNORED_VERBS):
-                    lemma = pos.lemmatize_verb(noun)
+                    lemma = part_of_speech.lemmatize_verb(noun)
                 break
         particle = tokens[i + 1][0] if i + 1 < len(tokens) else ""
         action = _PHRASAL.get((lemma, particle))

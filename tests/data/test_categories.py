@@ -1,4 +1,4 @@
-"""Fallback tagger, lemmatiser and action categories (`pos.py`, `categories.py`)."""
+"""Fallback tagger, lemmatiser and action categories (`part_of_speech.py`, `categories.py`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import random
 import pytest
 
 from tcat2m_jax.cli import main as cli_main
-from tcat2m_jax.data import pos
+from tcat2m_jax.data import part_of_speech
 from tcat2m_jax.data.captions import Caption, read_caption_file
 from tcat2m_jax.data.categories import (
     OTHER,
@@ -34,22 +34,22 @@ def _cap(text: str) -> Caption:
      ("walk", "walk"), ("bring", "bring"), ("lying", "lie")],
 )
 def test_lemmatize_verb(word, lemma):
-    assert pos.lemmatize_verb(word) == lemma
+    assert part_of_speech.lemmatize_verb(word) == lemma
 
 
 def test_fallback_tagger_forms():
-    assert pos.tag_caption("A person walks forward.") == (
+    assert part_of_speech.tag_caption("A person walks forward.") == (
         "a/DET", "person/NOUN", "walk/VERB", "forward/ADV")
-    tags = dict(t.split("/") for t in pos.tag_caption("someone jogs in place"))
+    tags = dict(t.split("/") for t in part_of_speech.tag_caption("someone jogs in place"))
     assert tags["jog"] == "VERB" and tags["place"] == "NOUN"
     # After a determiner a verb-like word is a noun; after "to" it is a verb.
-    assert "kick/NOUN" in pos.tag_caption("he does a kick")
-    assert "walk/VERB" in pos.tag_caption("he starts to walk")
+    assert "kick/NOUN" in part_of_speech.tag_caption("he does a kick")
+    assert "walk/VERB" in part_of_speech.tag_caption("he starts to walk")
     # Inflected forms after a particle or a bare adjective are verbs; inside a noun phrase not.
-    assert "stand/VERB" in pos.tag_caption("a person sits down stands up")
-    assert "walk/VERB" in pos.tag_caption("a person turns right walks away")
-    assert "turn/NOUN" in pos.tag_caption("a person makes a left turn")
-    assert "jump/NOUN" in pos.tag_caption("a series of jumps")
+    assert "stand/VERB" in part_of_speech.tag_caption("a person sits down stands up")
+    assert "walk/VERB" in part_of_speech.tag_caption("a person turns right walks away")
+    assert "turn/NOUN" in part_of_speech.tag_caption("a person makes a left turn")
+    assert "jump/NOUN" in part_of_speech.tag_caption("a series of jumps")
 
 
 @pytest.mark.parametrize(
@@ -71,7 +71,7 @@ def test_caption_to_category(text, action):
 def test_synonym_table_targets_are_known_verbs():
     # Every synonym must be recognisable as a verb by the fallback tagger (action nouns and
     # phrasal actions such as stand_up excepted).
-    unknown = sorted(s for s in SYNONYMS if s not in pos.VERBS and s not in
+    unknown = sorted(s for s in SYNONYMS if s not in part_of_speech.VERBS and s not in
                      {"cartwheel", "handstand", "headstand", "collapse", "applaud", "sip",
                       "jiggle", "stand_up", "jumping_jacks", "jumping_jack",
                       "star_jump"})
