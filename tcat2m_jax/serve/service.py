@@ -84,6 +84,9 @@ class Service:
                        "estimate": self.pipe._length is not None},
             "cond_scale": {"default": g.cond_scale, "min": self.limits.min_cond_scale,
                            "max": self.limits.max_cond_scale},
+            # The old name, for pages cached before the rename; removed in the next release.
+            "guidance_scale": {"default": g.cond_scale, "min": self.limits.min_cond_scale,
+                               "max": self.limits.max_cond_scale, "deprecated": "use cond_scale"},
             "limits": self.limits.as_dict(), "formats": self.info_formats(),
         }
 
