@@ -83,6 +83,7 @@ def test_cond_scale_is_answered_and_the_old_name_is_answered_as_deprecated(live)
     status, info = live.json("/api/health")
     assert info["cond_scale"] == {"default": live.pipe.config.generation.cond_scale,
                                   "min": 0.0, "max": 20.0}
+    assert info["guidance_scale"] == {**info["cond_scale"], "deprecated": "use cond_scale"}
     body = {"prompt": "a person walks forward", "length": 40, "seed": 3}
     status, doc = live.json("/api/generate", {**body, "cond_scale": 2})
     assert status == 200 and doc["cond_scale"] == 2.0
