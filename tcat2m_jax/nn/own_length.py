@@ -61,25 +61,28 @@ def map_at_lengths(fn: Callable[[np.ndarray], np.ndarray], x: np.ndarray, length
             raise ValueError(f"lengths: {n} steps times ratio {ratio} is not an integer")
         return int(out)
 
-    if not rows_independent:
-        y = np.asarray(fn(x))
-        if y.shape[1] != steps(x.shape[1]):
-            raise ValueError(f"fn: returned {y.shape[1]} steps for {x.shape[1]} input steps, "
-                             f"expected {steps(x.shape[1])} (ratio {ratio})")
-        past = np.arange(y.shape[1])[None, :] >= (lengths * ratio).astype(np.int64)[:, None]
-        return np.where(past.reshape(past.shape + (1,) * (y.ndim - 2)), fill, y).astype(y.dtype)
-    chunk = min(chunk, x.shape[0])
     out = None
+
+    def put(rows: np.ndarray, batch: np.ndarray) -> None:
+        """fn(batch) into `out`: its row k is row rows[k] of the result (extra rows dropped)."""
+        nonlocal out
+        y = np.asarray(fn(batch))
+        if y.shape[1] != steps(batch.shape[1]):
+            raise ValueError(f"fn: returned {y.shape[1]} steps for {batch.shape[1]} input "
+                             f"steps, expected {steps(batch.shape[1])} (ratio {ratio})")
+        if out is None:
+            out = np.full((x.shape[0], steps(x.shape[1]), *y.shape[2:]), fill, y.dtype)
+        for r, y_r in zip(rows, y[:len(rows)], strict=True):
+            n = steps(int(lengths[r]))
+            out[r, :n] = y_r[:n]
+
+    if not rows_independent:
+        put(np.arange(len(lengths)), x)
+        return out
+    chunk = min(chunk, x.shape[0])
     for length in np.unique(lengths):
         rows = np.flatnonzero(lengths == length)
         for start in range(0, len(rows), chunk):
             part = rows[start:start + chunk]
-            batch = x[np.concatenate([part, np.full(chunk - len(part), part[0])]), :length]
-            y = np.asarray(fn(batch))[:len(part)]
-            if y.shape[1] != steps(int(length)):
-                raise ValueError(f"fn: returned {y.shape[1]} steps for {length} input steps, "
-                                 f"expected {steps(int(length))} (ratio {ratio})")
-            if out is None:
-                out = np.full((x.shape[0], steps(x.shape[1]), *y.shape[2:]), fill, y.dtype)
-            out[part, :y.shape[1]] = y
+            put(part, x[np.concatenate([part, np.full(chunk - len(part), part[0])]), :length])
     return out
