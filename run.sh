@@ -59,7 +59,7 @@ smoke_benchmarks() {
 # of pyproject.toml allow, no constraints.txt) into a fresh venv, then each entry point once at
 # the tiny config, run from outside the source tree: --help, text encoding (MiniLM sentences and
 # the evaluator's offline word vectors), data synth, one training step of every stage, generate,
-# import-official on the torch-written fixture release (tests/io/official_release.py, written by
+# import-official on the torch-written fixture release (tests/official/official_release.py, written by
 # the locked .venv from tests/fixtures/golden) and a generation from it. Prints what pip
 # resolved for the package's dependencies (docs/design.md, "Dependencies").
 unlocked() {
@@ -117,7 +117,7 @@ assert minilm_word_vectorizer(["walk", "jump"]).dim == 384'
         "$t" train-evaluator --config tiny --data data --workdir ev --evaluator-steps 1 \
         --set evaluator.movement_steps=1 --set evaluator.batch_size=16
       run_step "the torch-written fixture release (locked .venv)" \
-        bash -c 'cd "$1" && "$2" -m tests.io.official_release "$3"' _ "$repo" "$PY" \
+        bash -c 'cd "$1" && "$2" -m tests.official.official_release "$3"' _ "$repo" "$PY" \
         "$work/release"
       run_step "import-official" "$t" import-official release --out imported
       run_step "generate from the import" \

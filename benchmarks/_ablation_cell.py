@@ -85,7 +85,7 @@ def curve_metrics(curve: list[list[float]], num_steps: int) -> dict[str, float |
 
 
 def _trained(work: Path, num_steps: int) -> bool:
-    from tcat2m_jax.io.run_dir import vq_export_step
+    from tcat2m_jax.store.run_dir import vq_export_step
 
     try:
         return vq_export_step(work) == num_steps
@@ -100,7 +100,7 @@ def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_ba
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import evaluate_tokenizer
     from tcat2m_jax.eval.temporal import tokenizer_alignment
-    from tcat2m_jax.io.run_dir import load_vq
+    from tcat2m_jax.store.run_dir import load_vq
     from tcat2m_jax.train.loop import NonFiniteLossError
     from tcat2m_jax.train.vq_loop import train_vq
 

@@ -22,11 +22,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-import tcat2m_jax.malloc
+import tcat2m_jax.runtime.malloc
 
 # Before any computation: the benchmarks time steady-state steps, so they run with the malloc
-# settings of the training commands (tcat2m_jax/malloc.py; TCAT2M_JAX_MALLOC=system opts out).
-tcat2m_jax.malloc.tune_malloc_if_requested(default=True)
+# settings of the training commands (tcat2m_jax/runtime/malloc.py; TCAT2M_JAX_MALLOC=system
+# opts out).
+tcat2m_jax.runtime.malloc.tune_malloc_if_requested(default=True)
 
 
 def parse_args(description: str, extra: Callable[[argparse.ArgumentParser], None] | None = None,
@@ -51,7 +52,7 @@ def block(tree: Any) -> Any:
 
 
 # Untimed calls after the first, before timing: with tcat2m_jax's malloc tuning the heap grows
-# for a call or two before every block is reused (tcat2m_jax/malloc.py), and the benchmarks
+# for a call or two before every block is reused (tcat2m_jax/runtime/malloc.py), and the benchmarks
 # report the steady state.
 SETTLE_CALLS = 1
 
@@ -163,7 +164,7 @@ def machine_info(smoke: bool) -> dict[str, Any]:
         "jax": jax.__version__,
         "devices": [str(d) for d in jax.devices()],
         "cpu_count": os.cpu_count(),
-        "malloc": tcat2m_jax.malloc.status()._asdict(),
+        "malloc": tcat2m_jax.runtime.malloc.status()._asdict(),
         "matmul_f32": matmul_gflops(n=256 if smoke else 2048, repeats=2 if smoke else 5),
     }
 

@@ -165,7 +165,7 @@ def ensure_evaluator(out: Path, size: grid.GridSize, data: Path, given: str | No
                      progress: bool):
     """The one evaluator of the grid: `given`, or DIR/evaluator_run trained (or resumed) here;
     when another process is training it, wait for its final."""
-    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.store.run_dir import load_evaluator_run
     from tcat2m_jax.train.evaluator_loop import train_evaluator
     from tcat2m_jax.train.workdir_lock import WorkdirLockedError
 
@@ -212,7 +212,7 @@ def write_report(out: Path) -> dict:
 def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
     import jax
 
-    from tcat2m_jax.compile_cache import enable_compilation_cache
+    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
     from tcat2m_jax.train.workdir_lock import WorkdirLockedError
 
     if not jax.config.jax_compilation_cache_dir:

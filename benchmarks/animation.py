@@ -40,8 +40,9 @@ import numpy as np
 
 from tcat2m_jax.data.synth_motions import CATEGORIES, generate_clip
 from tcat2m_jax.eval.physics import foot_skating_ratio
-from tcat2m_jax.io.bone_names import JOINT_NAMES
-from tcat2m_jax.io.bvh import bvh_forward_kinematics, read_bvh, write_bvh
+from tcat2m_jax.export.bone_names import JOINT_NAMES
+from tcat2m_jax.export.bvh import write_bvh
+from tcat2m_jax.formats.bvh import bvh_forward_kinematics, read_bvh
 from tcat2m_jax.motion import extract_features, gaussian_smooth, recover_from_ric
 from tcat2m_jax.motion.foot_cleanup import clean_feet, contacts_from_features
 from tcat2m_jax.motion.rest_pose import rest_offsets
@@ -171,8 +172,8 @@ def floor_case(sets: dict[str, list], tmp: Path) -> dict:
     """Per set of `(name, features or None, joints [T, 22, 3])`: the lowest foot joint (metres)
     of the input and of the exported files, and the BVH root's path kept (see the module)."""
     sys.path.insert(0, str(ROOT))
-    from tcat2m_jax.io.motion_export import export_motion
-    from tcat2m_jax.io.smpl_npz import read_smpl_npz
+    from tcat2m_jax.export import export_motion
+    from tcat2m_jax.export.smpl_npz import read_smpl_npz
     from tcat2m_jax.motion.body_model import body_forward, load_body_model
     from tests.motion._synthetic_body import write_synthetic_body
 

@@ -108,7 +108,7 @@ def picture(blender_python: str, data: Path, out: Path, *, clip: str = "000000",
     """Render frame `frame` of clip `clip` exported with the tube body (`.glb`) and imported
     into Blender (PICTURE_SCRIPT); returns `out`."""
     sys.path.insert(0, str(ROOT))
-    from tcat2m_jax.io.motion_export import export_motion
+    from tcat2m_jax.export import export_motion
     from tcat2m_jax.motion import recover_from_ric
     from tcat2m_jax.motion.body_model import load_body_model
     from tests.motion._synthetic_body import write_tube_body
@@ -154,9 +154,9 @@ def main() -> None:
         return
     sys.path.insert(0, str(ROOT))
     from tcat2m_jax.data.synth_motions import generate_clip
-    from tcat2m_jax.io.bone_names import JOINT_NAMES
-    from tcat2m_jax.io.bvh import bvh_forward_kinematics, read_bvh
-    from tcat2m_jax.io.motion_export import export_motion
+    from tcat2m_jax.export import export_motion
+    from tcat2m_jax.export.bone_names import JOINT_NAMES
+    from tcat2m_jax.formats.bvh import bvh_forward_kinematics, read_bvh
     from tcat2m_jax.motion import extract_features, recover_from_ric
     from tcat2m_jax.motion.body_model import body_forward, load_body_model
     from tcat2m_jax.motion.skeleton import HUMANML3D

@@ -31,7 +31,7 @@ import vq_step
 import tcat2m_jax.nn.conv as nn_conv
 from tcat2m_jax.kernels.conv import conv1d
 from tcat2m_jax.kernels.upsample import upsample_conv
-from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.nn.build import build_tokenizer
 
 # (op name, x shape, kernel shape, keyword arguments as sorted pairs): one layer's call.
 Layer = tuple[str, tuple[int, ...], tuple[int, ...], tuple[tuple[str, object], ...]]

@@ -26,7 +26,7 @@ import numpy as np
 from flax import nnx
 
 from tcat2m_jax.config import load_config
-from tcat2m_jax.nn.models import build_stage_model
+from tcat2m_jax.nn.build import build_stage_model
 from tcat2m_jax.nn.rvq_vae import RVQVAE
 from tcat2m_jax.pipeline import Pipeline
 from tcat2m_jax.train.state import init_state

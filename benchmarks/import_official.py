@@ -7,7 +7,7 @@ tiny config's), with random weights. The official key names and shapes are the o
 importers read: a dry run of each importer on an abstract model records them.
 
 Cases:
-- `import_official`: `tcat2m_jax.io.official.import_official` (read every checkpoint with the
+- `import_official`: `tcat2m_jax.official.release.import_official` (read every checkpoint with the
   tensors-only reader, build the modules abstractly, fill them, write the run directory).
 - `load_run`: `tcat2m_jax.load(run)` (abstract builds + orbax restore + CLIP weights).
 - `random_init_reference`: what a concrete random initialisation of the same four modules
@@ -32,19 +32,19 @@ import numpy as np
 from flax import nnx
 
 import tcat2m_jax
-import tcat2m_jax.io.state_dict as state_dict
+import tcat2m_jax.official.fill as state_dict
 from tcat2m_jax.config import load_config
 from tcat2m_jax.formats.torch_zip import Namespace, write_torch_file
-from tcat2m_jax.io.import_transformers import (
+from tcat2m_jax.nn.build import build_stage_model
+from tcat2m_jax.nn.rvq_vae import RVQVAE
+from tcat2m_jax.official.options import CLIP_DIM, KCB_HEADS
+from tcat2m_jax.official.release import import_official
+from tcat2m_jax.official.tokenizer import load_rvqvae
+from tcat2m_jax.official.transformers import (
     import_length_estimator,
     import_mask_transformer,
     import_residual_transformer,
 )
-from tcat2m_jax.io.import_vq import load_rvqvae
-from tcat2m_jax.io.official import import_official
-from tcat2m_jax.io.official_config import CLIP_DIM, KCB_HEADS
-from tcat2m_jax.nn.models import build_stage_model
-from tcat2m_jax.nn.rvq_vae import RVQVAE
 
 
 def official_layout(loader, model) -> dict[str, tuple[int, ...]]:

@@ -205,8 +205,8 @@ def tokenizer_curve(cfg, run: Path, data: Path, evaluator, eval_config) -> list[
     gait and jump checks (the tokenizer's ceiling along its learning curve)."""
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import evaluate_tokenizer, motion_check_references
+    from tcat2m_jax.nn.build import build_tokenizer
     from tcat2m_jax.nn.model_state import merge_model
-    from tcat2m_jax.nn.models import build_tokenizer
     from tcat2m_jax.train.checkpoint import Checkpointer
     from tcat2m_jax.train.vq_step import init_vq_state
 
@@ -248,11 +248,11 @@ def config_quality(args: argparse.Namespace) -> None:
 
     import jax
 
-    from tcat2m_jax.compile_cache import enable_compilation_cache
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.eval.run_eval import evaluate_run, format_report
-    from tcat2m_jax.io.run_dir import load_evaluator_run
     from tcat2m_jax.pipeline import load
+    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
+    from tcat2m_jax.store.run_dir import load_evaluator_run
     from tcat2m_jax.train.evaluator_loop import train_evaluator
     from tcat2m_jax.train.transformer_loop import train_length, train_mask, train_res
     from tcat2m_jax.train.vq_loop import train_vq
@@ -353,11 +353,11 @@ def main() -> None:
     if args.config is not None:
         config_quality(args)
         return
-    from tcat2m_jax.compile_cache import enable_compilation_cache
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.eval.run_eval import evaluate_run
-    from tcat2m_jax.io.run_dir import load_evaluator_run
     from tcat2m_jax.pipeline import load
+    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
+    from tcat2m_jax.store.run_dir import load_evaluator_run
     from tcat2m_jax.train.evaluator_loop import train_evaluator
 
     s = sizes(args.smoke, args)

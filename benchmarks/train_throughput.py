@@ -26,8 +26,8 @@ import jax
 import numpy as np
 
 from tcat2m_jax.config import Config, load_config
+from tcat2m_jax.nn.build import build_stage_model, build_tokenizer
 from tcat2m_jax.nn.model_state import count_params
-from tcat2m_jax.nn.models import build_stage_model, build_tokenizer
 from tcat2m_jax.train.state import init_state
 from tcat2m_jax.train.transformer_step import make_transformer_step
 from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step

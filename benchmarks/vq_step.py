@@ -31,8 +31,8 @@ import jax
 import numpy as np
 
 from tcat2m_jax.config import Config, load_config
+from tcat2m_jax.nn.build import build_tokenizer
 from tcat2m_jax.nn.model_state import count_params
-from tcat2m_jax.nn.models import build_tokenizer
 from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 
 GIB = 1024**3

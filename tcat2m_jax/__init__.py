@@ -7,7 +7,7 @@
 
 from __future__ import annotations
 
-from tcat2m_jax.malloc import tune_malloc, tune_malloc_if_requested
+from tcat2m_jax.runtime.malloc import tune_malloc, tune_malloc_if_requested
 
 __version__ = "0.1.0"
 
@@ -15,9 +15,9 @@ __all__ = ["Motions", "Pipeline", "__version__", "enable_compilation_cache", "lo
            "tune_malloc"]
 
 # Only with TCAT2M_JAX_MALLOC=tuned: glibc malloc kept from re-mapping XLA:CPU's per-step
-# buffers (see `tcat2m_jax.malloc`; the training commands apply it by default). It has to come
-# before any JAX computation, hence here. A bad value warns here; the CLI and `tune_malloc()`
-# stop on it.
+# buffers (see `tcat2m_jax.runtime.malloc`; the training commands apply it by default). It has
+# to come before any JAX computation, hence here. A bad value warns here; the CLI and
+# `tune_malloc()` stop on it.
 try:
     tune_malloc_if_requested(default=False)
 except ValueError as _error:
@@ -36,8 +36,8 @@ def load(run_dir, **kwargs):
 
 def enable_compilation_cache(path=None):
     """Keep compiled programs on disk for later processes (what the CLI does by default; see
-    `tcat2m_jax.compile_cache`). Returns the cache directory, or None when disabled."""
-    from tcat2m_jax.compile_cache import enable_compilation_cache as _enable
+    `tcat2m_jax.runtime.compile_cache`). Returns the cache directory, or None when disabled."""
+    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache as _enable
 
     return _enable(path)
 

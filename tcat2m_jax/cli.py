@@ -167,13 +167,13 @@ def _apply_sets(args: argparse.Namespace, config, *, sections=None):
     """`config` with the command's `--set section.field=value` overrides (after --steps)."""
     if not getattr(args, "set", None):
         return config
-    from tcat2m_jax.config_overrides import apply_overrides
+    from tcat2m_jax.config.overrides import apply_overrides
 
     return apply_overrides(config, args.set, sections=sections)
 
 
 def _set_item(text: str):
-    from tcat2m_jax.config_overrides import parse_set
+    from tcat2m_jax.config.overrides import parse_set
 
     try:
         return parse_set(text)
@@ -256,7 +256,7 @@ def _evaluator_run_dir(args: argparse.Namespace):
         return None
     if not args.evaluator_run.is_dir():
         raise CLIError(f"--evaluator-run {args.evaluator_run}: directory not found")
-    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.store.run_dir import load_evaluator_run
 
     return load_evaluator_run(args.evaluator_run)
 
@@ -427,8 +427,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_import_official(args: argparse.Namespace) -> int:
-    """An official TCA-T2M / MoMask checkpoints folder -> a run directory (`io/official.py`)."""
-    from tcat2m_jax.io.official import import_official, report_lines
+    """An official TCA-T2M / MoMask checkpoints folder -> a run directory (`official/release`)."""
+    from tcat2m_jax.official.release import import_official, report_lines
 
     kcb = None if args.kcb is None else args.kcb == "on"
     report = import_official(args.src, args.out, clip=args.clip, dataset=args.dataset,
@@ -475,7 +475,7 @@ def _check_split(args: argparse.Namespace, config, **paths):
 def cmd_eval_self_trained(args: argparse.Namespace) -> int:
     """`tcat2m eval --evaluator-run W`: the protocol with a self-trained evaluator."""
     from tcat2m_jax.eval.run_eval import evaluate_run, format_report, write_json
-    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.store.run_dir import load_evaluator_run
 
     if not args.evaluator_run.is_dir():
         raise CLIError(f"--evaluator-run {args.evaluator_run}: directory not found")
@@ -579,7 +579,7 @@ def cmd_render(args: argparse.Namespace) -> int:
         from tcat2m_jax.motion import recover_from_ric  # features [T, F] -> joints
 
         data = np.asarray(recover_from_ric(data.astype(np.float32), joints_num))
-    from tcat2m_jax.io.render import render_animation, render_strip
+    from tcat2m_jax.export.render import render_animation, render_strip
 
     progress = _Progress()
     progress(f"rendering {len(data)} frames to {args.out}")
@@ -889,7 +889,7 @@ _FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")  # io/motion_exp
 
 
 def _export_formats(text: str) -> tuple[str, ...]:
-    from tcat2m_jax.io.motion_export import parse_formats
+    from tcat2m_jax.export import parse_formats
 
     try:
         return parse_formats(text)
@@ -927,7 +927,7 @@ def _add_export_flags(p: argparse.ArgumentParser, *, formats: bool = True) -> No
 
 def _export_options(args: argparse.Namespace) -> dict:
     """The export options of the flags of `_add_export_flags`, checked (CLIError)."""
-    from tcat2m_jax.io.motion_export import check_export_options
+    from tcat2m_jax.export import check_export_options
 
     if args.root_follows_feet and args.no_clean_feet:
         raise CLIError("--root-follows-feet: applies to the foot clean-up, which "
@@ -957,8 +957,8 @@ def _load_body_model(path: Path | None):
 def cmd_export(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from tcat2m_jax.io.motion_export import export_files, export_motion
-    from tcat2m_jax.io.outputs import check_output_dir, check_outputs, merge_index, read_index
+    from tcat2m_jax.export import export_files, export_motion
+    from tcat2m_jax.export.folder import check_output_dir, check_outputs, merge_index, read_index
     from tcat2m_jax.motion import get_skeleton, recover_from_ric
 
     skeleton = get_skeleton(args.skeleton)
@@ -994,7 +994,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_data_from_bvh(args: argparse.Namespace) -> int:
-    from tcat2m_jax.io.bvh_dataset import bvh_folder_to_dataset
+    from tcat2m_jax.data.bvh_dataset import bvh_folder_to_dataset
 
     if not args.src.is_dir():
         raise CLIError(f"SRC {args.src}: folder not found")
@@ -1029,10 +1029,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
-    from tcat2m_jax.compile_cache import enable_compilation_cache
-    from tcat2m_jax.malloc import tune_malloc_if_requested
+    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
+    from tcat2m_jax.runtime.malloc import tune_malloc_if_requested
 
-    try:  # training: steps run thousands of times, so keep their buffers mapped (malloc.py)
+    try:  # training: steps run thousands of times, so keep their buffers mapped (runtime/malloc.py)
         tune_malloc_if_requested(default=getattr(args, "tuned_malloc", False))
     except ValueError as e:
         print(f"tcat2m: error: {e}", file=sys.stderr)

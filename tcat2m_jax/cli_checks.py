@@ -118,8 +118,8 @@ def input_dir(path: Path, flag: str, *, hint: str = "") -> Path:
 
 
 def float_array(path: Path, flag: str):
-    """The `.npy` array of real floats in `path` (`data.arrays.read_float_array`)."""
-    from tcat2m_jax.data.arrays import check_magnitude, read_float_array
+    """The `.npy` array of real floats in `path` (`formats.npy.read_float_array`)."""
+    from tcat2m_jax.formats.npy import check_magnitude, read_float_array
 
     input_file(path, flag, suffixes=(".npy",))
     try:
@@ -201,7 +201,7 @@ def wait_for_coordinator(host: str, port: int, timeout: float, *, flag: str) -> 
 
 def output_dir(path: Path, flag: str = "--out") -> Path:
     """`path` if it is, or can be made, a writable directory."""
-    from tcat2m_jax.io.outputs import check_output_dir
+    from tcat2m_jax.export.folder import check_output_dir
 
     try:
         return check_output_dir(path, name=flag)
@@ -213,7 +213,7 @@ def bundle(path: Path, texts: Sequence[str], *, prefix: str, render: bool,
            overwrite: bool, formats=None) -> Path:
     """`--out` of generate/edit: a writable folder in which the motions' files replace nothing
     (unless `overwrite`) and whose `index.json`, if any, can be merged."""
-    from tcat2m_jax.io.outputs import check_bundle
+    from tcat2m_jax.export.folder import check_bundle
 
     if formats is None:
         formats = ("npy",) + ("gif",) * render + ("bvh",)

@@ -10,7 +10,7 @@ holds it:
 3. `DIR/samples/`  motions generated for a few prompts: features and joints (.npy), a GIF
                    animation and a BVH file each, plus `index.json`; and `DIR/samples_small/`
                    the same prompts from the model that ships with the package
-                   (`io.shipped`, "small-synth": `configs/small.py` trained by
+                   (`store.shipped`, "small-synth": `configs/small.py` trained by
                    `benchmarks/quality.py --config small`, its SHA-256 checked when loaded),
                    when the package has it;
 4. `DIR/run/evaluator/`  a text-motion evaluator trained on the same synthetic data
@@ -137,8 +137,8 @@ def _shipped_pipeline(name: str | None, log):
     package has none by that name."""
     if name is None:
         return None
-    from tcat2m_jax.io.shipped import shipped_models, shipped_run
     from tcat2m_jax.pipeline import load
+    from tcat2m_jax.store.shipped import shipped_models, shipped_run
 
     if name not in shipped_models():
         log(f"[demo]   no shipped model {name!r} in this package: samples from the demo's own "
@@ -158,7 +158,7 @@ def demo_quality(cfg, data_dir: Path, run_dir: Path, pipe, *, seed: int = 0,
 
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import evaluate_run
-    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.store.run_dir import load_evaluator_run
     from tcat2m_jax.train.evaluator_loop import train_evaluator
 
     train_evaluator(cfg, data_dir=data_dir, workdir=run_dir)

@@ -35,10 +35,10 @@ from tcat2m_jax.config import (
     check_prompt,
     check_seed,
 )
-from tcat2m_jax.io.run_dir import check_stage_configs, load_run, read_run_config
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.own_length import independent_rows, map_at_lengths
 from tcat2m_jax.ops.sampling import masked_decode, masked_inpaint, residual_decode
+from tcat2m_jax.store.run_dir import check_stage_configs, load_run, read_run_config
 
 BUCKET = 8  # tokens (32 frames)
 __all__ = ["BUCKET", "MAX_PROMPT_CHARS", "Motions", "Pipeline", "check_prompt",
@@ -69,20 +69,20 @@ class Motions:
              prefix: str = "sample", overwrite: bool = False, formats=None,
              body_model=None, **export_options) -> list[dict[str, str]]:
         """Write `PREFIXii_SLUG.npy` (features), `_joints.npy`, `.gif`, `.bvh` and merge their
-        entries into `index.json` (`io/outputs.py`); returns the entries written now.
+        entries into `index.json` (`export/folder.py`); returns the entries written now.
 
-        `formats` (e.g. `"bvh,smpl,mesh,gif,mp4,npy"`, `io/motion_export.py`) replaces the
+        `formats` (e.g. `"bvh,smpl,mesh,gif,mp4,npy"`, `export/__init__.py`) replaces the
         `render` / `bvh` switches; `body_model` (a path to an SMPL-family `.npz` or a loaded
         `BodyModel`) is needed for "mesh"; `export_options` (`names`, `branches`, `scale`, `up`,
         `gender`, `clean_feet`, `keep_root`) are those of `io/motion_export.EXPORT_OPTIONS`.
         FileExistsError before anything is written when one of the files exists, unless
         `overwrite`; each motion's files are written all or nothing."""
-        from tcat2m_jax.io.motion_export import (
+        from tcat2m_jax.export import (
             check_export_options,
             export_motion,
             parse_formats,
         )
-        from tcat2m_jax.io.outputs import check_bundle, merge_index, sample_stem
+        from tcat2m_jax.export.folder import check_bundle, merge_index, sample_stem
 
         if formats is None:
             formats = ("npy",) + ("gif",) * render + ("bvh",) * bvh
@@ -482,7 +482,7 @@ def _sample(mask_split, res_split, key, cond, tokens, codes, fixed, *, seq_len,
 
 def load(run_dir: str | Path, *, text_encoder=None) -> Pipeline:
     """A `Pipeline` for the trained run in `run_dir` (after train-vq, train-mask, train-res;
-    train-length optional), read by `io.run_dir.load_run`."""
+    train-length optional), read by `store.run_dir.load_run`."""
     run = load_run(run_dir, text_encoder=text_encoder)
     return Pipeline(config=run.config, vq_model=run.vq_model, codebook=run.codebooks.codebook,
                     mask_model=run.mask_model, res_model=run.res_model,

@@ -35,7 +35,7 @@ def _test_compilation_cache() -> None:
     repository, or `$TCAT2M_TEST_XLA_CACHE` (`off` disables it). Entries are keyed by the program,
     the jax/jaxlib versions and the backend, so a changed program compiles again; a clean clone
     starts empty. Nothing is written outside the repository unless the variable says so."""
-    from tcat2m_jax.compile_cache import ENV, enable_compilation_cache
+    from tcat2m_jax.runtime.compile_cache import ENV, enable_compilation_cache
 
     # The CLI, in-process or a child process, reads the same variable (`off` included).
     os.environ[ENV] = os.environ.get("TCAT2M_TEST_XLA_CACHE", str(ROOT / ".cache" / "xla-tests"))

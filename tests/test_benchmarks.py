@@ -84,8 +84,8 @@ def test_conv_floor_reads_every_convolution_of_the_model_and_restores_the_ops(be
 
     import tcat2m_jax.nn.conv as nn_conv
     from tcat2m_jax.config import load_config
+    from tcat2m_jax.nn.build import build_tokenizer
     from tcat2m_jax.nn.conv import Conv1d, UpBlock
-    from tcat2m_jax.nn.models import build_tokenizer
 
     saved = nn_conv.conv1d_op, nn_conv.upsample_conv
     config = load_config("humanml3d").replace(vq_train={"batch_size": 2})

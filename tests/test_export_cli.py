@@ -8,8 +8,8 @@ import json
 import numpy as np
 
 from tcat2m_jax import cli
-from tcat2m_jax.io.bvh import read_bvh
-from tcat2m_jax.io.motion_export import FORMATS
+from tcat2m_jax.export import FORMATS
+from tcat2m_jax.formats.bvh import read_bvh
 from tcat2m_jax.pipeline import Motions
 from tests.motion._synthetic_body import write_synthetic_body
 

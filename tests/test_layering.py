@@ -2,18 +2,21 @@
 
 Floors, lowest first; a module may import its own package and anything on a lower floor:
 
-    0.9 tcc_params                              the TCC loss's settings (config extends them)
-    1  config, malloc, compile_cache, formats,  foundations (`formats`: file readers, no Flax;
-       fs                                       `fs`: safe writes, bounded reads)
+    1  config, runtime, formats, fs             foundations: the configuration (schema, --set,
+                                                the TCC loss's settings), process knobs
+                                                (allocator, compile cache, progress), file
+                                                formats without Flax, safe writes
     2  motion, kernels -> ops                   pure math (no Flax); ops may use kernels
+    2.5 export                                  saving a motion for animators (BVH, glTF, SMPL,
+                                                renders; no Flax)
     3  nn                                       Flax modules, text encoders (`nn/text/`)
     4  data                                     datasets (MiniLM's word vectors through `nn.text`)
-    5  io, eval, train                          side by side, one way: train may use eval and
-                                                io, eval may use io, io neither
+    5  store, official, eval, train             side by side, one way: run storage; the official
+                                                import (reads and writes runs); eval may use
+                                                both; train may use all three
     6  pipeline                                 the Python API
-    7  tcat2m_jax (its __init__), demo,         the package's face, the demo, the CLI's
-       cli_checks, config_overrides, serve      checks and --set, the HTTP server
-    8  cli                                      the command line
+    7  tcat2m_jax (its __init__), serve         the package's face, the HTTP server
+    8  cli                                      the command line (its checks, the demo)
 
 Every import counts, those inside functions too (a lazy import still runs when called), read
 with `ast` from the source (nothing is imported). A module of the package that no floor names
@@ -31,19 +34,21 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "tcat2m_jax"
 # Package (first name under tcat2m_jax, or a root module) -> floor. 5.x: one floor, ordered.
 FLOORS = {
-    "config": 1, "malloc": 1, "compile_cache": 1, "formats": 1, "fs": 1, "tcc_params": 0.9,
+    "config": 1, "runtime": 1, "formats": 1, "fs": 1,
     "motion": 2, "kernels": 2, "ops": 2.1,
+    "export": 2.5,
     "nn": 3,
     "data": 4,
-    "io": 5.0, "eval": 5.1, "train": 5.2,
+    "store": 5.0, "official": 5.1, "eval": 5.2, "train": 5.3,
     "pipeline": 6,
     # "": the package's __init__
-    "": 7, "demo": 7, "cli_checks": 7, "serve": 7, "config_overrides": 7,
+    "": 7, "demo": 7, "cli_checks": 7, "serve": 7,
     "cli": 8,
 }
-NO_FLAX = ("formats", "motion", "kernels", "ops", "tcc_params")
+NO_FLAX = ("config", "runtime", "formats", "motion", "kernels", "ops", "export")
 # Arrows the floors allow that must still never be: (from package, to package, why).
-NEVER = [("pipeline", "train", "inference reads a run through io/run_dir.py, never training code")]
+NEVER = [("pipeline", "train",
+          "inference reads a run through store/run_dir.py, never training code")]
 
 
 def module_files(root: Path = ROOT) -> dict[str, Path]:

@@ -42,7 +42,6 @@ from typing import Literal, get_args
 import numpy as np
 
 from tcat2m_jax.config import DataConfig
-from tcat2m_jax.data.arrays import MAX_ABS, MIN_STD, check_magnitude, read_float_array
 from tcat2m_jax.data.captions import Caption, clip_id, group_by_span, read_caption_file
 from tcat2m_jax.data.categories import (
     CategoryMap,
@@ -51,6 +50,7 @@ from tcat2m_jax.data.categories import (
     read_clip_captions,
 )
 from tcat2m_jax.data.sampler import Layout, category_batch, step_rng
+from tcat2m_jax.formats.npy import MAX_ABS, MIN_STD, check_magnitude, read_float_array
 
 logger = logging.getLogger(__name__)
 

@@ -16,7 +16,7 @@ evaluator's own BiGRU supplies the context), need no forward pass, and every wor
 no caption word falls back to `unk`. The vectors are a pure function of the weights file and the
 word, so an evaluator trained on one vocabulary reads any other: a vectorizer is built for the
 words of whatever split is encoded, and its identity (weights hash) is recorded with the
-evaluator (`io/run_dir.py`, `meta.json` of `W/evaluator/final/`).
+evaluator (`store/run_dir.py`, `meta.json` of `W/evaluator/final/`).
 """
 
 from __future__ import annotations

@@ -25,7 +25,7 @@ Each repeat shuffles the split afresh (as the official loader does) and draws it
 per clip, so the R-precision batches are new clips every repeat.
 
 The evaluator is the official one (`finest.tar` + its stats + GloVe), or one trained on the
-user's data by `tcat2m train-evaluator` (`evaluator_run=`, `io.run_dir.load_evaluator_run`).
+user's data by `tcat2m train-evaluator` (`evaluator_run=`, `store.run_dir.load_evaluator_run`).
 The report names it (`result["evaluator"]`: path and SHA-256 of its weights): two reports are
 comparable only when they name the same evaluator, and numbers of a self-trained evaluator are
 never comparable to published ones. Protocol sizes are checked against the split before any work
@@ -123,7 +123,7 @@ def _evaluator_sizes(state: Mapping[str, np.ndarray], source: str) -> dict[str, 
 def resolve_evaluator(evaluator: T2MEvaluator | str | Path, *, dim_pose: int) -> T2MEvaluator:
     """A `T2MEvaluator`: given, or read from `finest.tar` / `.npz` (sizes from its shapes).
     Raises when its motion width is not `dim_pose`."""
-    from tcat2m_jax.io.import_evaluator import import_evaluator, read_evaluator_checkpoint
+    from tcat2m_jax.official.evaluator import import_evaluator, read_evaluator_checkpoint
 
     if isinstance(evaluator, str | Path):
         path = Path(evaluator)
@@ -321,7 +321,7 @@ def evaluate_generator(generate_fn: RawGenerateFn, dataset, evaluator: T2MEvalua
     each), the noise floor of FID at this sample size. With `check_references`
     (`motion_check_references`), "motion_checks" holds the gait and jump checks
     (`eval.gait`) of the generated motions and of the ground truth, over all repeats."""
-    from tcat2m_jax.io.progress import Progress
+    from tcat2m_jax.runtime.progress import Progress
 
     cfg = eval_config
     check_protocol(len(dataset), cfg, dataset.split)
@@ -516,7 +516,7 @@ def evaluate_run(pipe, data_dir: str | Path, *,
     - `evaluator`: a `T2MEvaluator` or its checkpoint path (`finest.tar` / `.npz`; default
       `eval_config.evaluator_checkpoint`); its mean/std come from `eval_config.evaluator_mean`
       / `evaluator_std`; word_vectorizer: GloVe vectors (`WordVectorizer.from_dir`);
-    - `evaluator_run`: a self-trained one (`io.run_dir.load_evaluator_run(W)`), with its own
+    - `evaluator_run`: a self-trained one (`store.run_dir.load_evaluator_run(W)`), with its own
       mean/std and word vectors.
     Returns {"generation", "ground_truth", "reconstruction", "temporal", "repeats", "split",
     "num_samples", "seed", "eval_config", "evaluator"} (+ "shuffled_prompts" on request; see
@@ -590,8 +590,8 @@ def _self_trained(evaluator_run, dataset, dim_pose: int):
 
 
 def _official(evaluator, word_vectorizer, eval_config: EvalConfig, dim_pose: int):
-    from tcat2m_jax.io.import_evaluator import load_evaluator_stats
     from tcat2m_jax.nn.text import file_digest
+    from tcat2m_jax.official.evaluator import load_evaluator_stats
 
     source = evaluator if evaluator is not None else _required(eval_config,
                                                                "evaluator_checkpoint")

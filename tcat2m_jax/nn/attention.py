@@ -28,7 +28,7 @@ Semantics follow `torch.nn.MultiheadAttention` / `nn.TransformerEncoderLayer` /
   `kernels/linear.py`'s fast weight gradient comes out, so the optimizer never reads a transposed
   gradient (see `nn/linear.py`).
   Layers name their parts as torch does: `self_attn`, `multihead_attn`, `linear1`, `linear2`,
-  `norm1`, `norm2`, `norm3` (`tcat2m_jax.io.import_transformers` maps the keys).
+  `norm1`, `norm2`, `norm3` (`tcat2m_jax.official.transformers` maps the keys).
 - Masks: `key_padding_mask [B, S]` bool, **True = padded** (ignored as a key).
   `attn_mask [T, S]` or `[B, T, S]`: bool with **True = not allowed** (torch's bool meaning),
   or float, added to the scores (use -inf / large negative to block). A query row whose keys

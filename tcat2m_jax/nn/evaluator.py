@@ -20,7 +20,7 @@ updating after the last valid step, the backward pass starts at the last valid s
 sorting is needed and embeddings come back in INPUT order (the official wrapper returns them in
 descending-length order). The official Dropout layers are identity in eval and are omitted.
 Motions given to `motion_embeddings` must be normalised with the evaluator's own mean/std
-(`io.import_evaluator.load_evaluator_stats`), not the dataset Mean/Std.
+(`official.evaluator.load_evaluator_stats`), not the dataset Mean/Std.
 """
 
 from __future__ import annotations

@@ -60,8 +60,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
 
+from tcat2m_jax.config.tcc import Similarity, TCCLoss, check_similarity, loss_params
 from tcat2m_jax.ops.tcc_terms import step_terms
-from tcat2m_jax.tcc_params import Similarity, TCCLoss, check_similarity, loss_params
 
 Method = Literal["auto", "pairs", "gram", "direct"]
 

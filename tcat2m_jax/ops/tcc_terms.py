@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from tcat2m_jax.tcc_params import LossType
+from tcat2m_jax.config.tcc import LossType
 
 # Added to the variance before its log / reciprocal, as in the official code (the default of
 # `variance_eps`).

@@ -3,7 +3,8 @@ JSON documents it answers with. Runs on the model worker's thread only.
 
 Generated and edited motions are kept in memory (the newest `max_stored`), under a random id,
 so that the page can download them (`GET /api/motions/ID/I.FORMAT`) and edit them by reference;
-downloads are built on request with the package's own writers (`io/export.py`, `io/render.py`).
+downloads are built on request with the package's own writers (`export/joints.py`,
+`export/render.py`).
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ FORMATS = {
     "mp4": ("video/mp4", "rendered animation (needs the video extra)"),
     "smpl.npz": ("application/octet-stream", "SMPL parameters, AMASS layout (HumanML3D runs)"),
 }
-# Download format -> the `io.motion_export` format that writes it.
+# Download format -> the `export` format that writes it.
 EXPORTED = {"bvh": "bvh", "gif": "gif", "mp4": "mp4", "smpl.npz": "smpl"}
 
 
@@ -222,7 +223,7 @@ class Service:
             return _npy(joints), FORMATS[fmt][0], name
         if fmt == "features.npy":
             return _npy(features), FORMATS[fmt][0], name
-        from tcat2m_jax.io.motion_export import export_files, export_motion
+        from tcat2m_jax.export import export_files, export_motion
 
         kind = EXPORTED[fmt]
         with tempfile.TemporaryDirectory(prefix="tcat2m-serve-") as tmp:

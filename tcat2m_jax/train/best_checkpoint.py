@@ -85,8 +85,8 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
                evaluator_run, export: Callable[[Any, Path], None]
                ) -> Callable[[Any, int], dict[str, float]]:
     from tcat2m_jax.eval.run_eval import to_evaluator_space
-    from tcat2m_jax.io.run_dir import load_vq
     from tcat2m_jax.ops.sampling import masked_decode, residual_decode
+    from tcat2m_jax.store.run_dir import load_vq
 
     if stage not in ("mask", "res"):
         raise ValueError(f"best checkpoint by FID: stage {stage!r} generates no motion")

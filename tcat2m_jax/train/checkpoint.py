@@ -15,7 +15,7 @@ partial `*.orbax-checkpoint-tmp` folder is removed and the older checkpoints are
 own tracebacks of that failure are held back (the error is raised once, here).
 
 A stage's `final/` directory (the trained module alone) is the run directory's
-(`io/final_dir.py`, `io/run_dir.py`).
+(`store/final.py`, `store/run_dir.py`).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ import jax
 import orbax.checkpoint as ocp
 
 from tcat2m_jax import fs
-from tcat2m_jax.io.final_dir import RESTORE_ERRORS, CheckpointError, first_line
+from tcat2m_jax.store.final import RESTORE_ERRORS, CheckpointError, first_line
 
 _TMP_SUFFIX = ".orbax-checkpoint-tmp"
 

@@ -1,7 +1,7 @@
 """`tcat2m train-evaluator`: a text-motion evaluator trained on the user's dataset.
 
     train_evaluator(config, *, data_dir, workdir, progress=True) -> summary
-    (loading it: `io.run_dir.load_evaluator_run(W)` -> EvaluatorRun)
+    (loading it: `store.run_dir.load_evaluator_run(W)` -> EvaluatorRun)
 
 Run directory (next to, and independent of, the generator's stages)::
 
@@ -16,7 +16,7 @@ mean and std of the training split's raw features with the std averaged per feat
 HumanML3D computes `Mean`/`Std` (`data.synthetic.normalization_stats`). Word vectors:
 `config.evaluator.glove_dir` (GloVe, 300-d) when set, else MiniLM's input embeddings
 (`data.offline_vectors`, 384-d). `meta.json` records the sizes, the word vectors' identity and a
-SHA-256 of the trained weights (written by `io/run_dir.py`): `EvaluatorRun.identity` names the
+SHA-256 of the trained weights (written by `store/run_dir.py`): `EvaluatorRun.identity` names the
 evaluator in every report.
 """
 
@@ -32,16 +32,16 @@ from tcat2m_jax.config import Config
 from tcat2m_jax.data.offline_vectors import caption_words, make_vectorizer, word_vectors_spec
 from tcat2m_jax.data.word_vectors import WordVectorizer
 from tcat2m_jax.eval.run_eval import to_evaluator_space
-from tcat2m_jax.io.run_dir import (
+from tcat2m_jax.nn.model_state import count_params, merge_model
+from tcat2m_jax.store.run_dir import (
     EVALUATOR_SECTIONS,
     check_or_write_config,
     config_defaults,
     export_evaluator,
     load_evaluator_run,
 )
-from tcat2m_jax.nn.model_state import count_params, merge_model
 from tcat2m_jax.train.loop import LoopOptions, train_loop
-from tcat2m_jax.train.step import eval_hook
+from tcat2m_jax.train.step_builder import eval_hook
 from tcat2m_jax.train.workdir_lock import stage_lock
 
 EVAL_SEED = 2468

@@ -12,7 +12,7 @@ windows without the foot contacts (L1, as Guo et al.'s movement autoencoder). Ph
 (`match`): `T2MEvaluator` with the pre-trained movement encoder frozen (its output under
 `stop_gradient`, as the official trainer detaches it), text and motion encoders trained with
 `ops.evaluator_losses.matched_mismatched_loss`; the shift of the mismatched pairs is drawn
-from the step's key in [1, B - 1]. Both phases use `train/step.py`'s step with the optimizer
+from the step's key in [1, B - 1]. Both phases use `train/step_builder.py`'s step with the optimizer
 of the `evaluator` section (`train/optimizer.py`: global-norm clipping, then Adam). Keys are
 `fold_in(key, step)`. Phase-2 batches: `word_embs [B, S, W]`, `pos_onehot [B, S, 15]`,
 `cap_lens [B]`, `motions [B, T, F]` (evaluator-normalised, zero past the length),
@@ -31,7 +31,7 @@ from tcat2m_jax.nn.model_state import ModelDef, merge_model
 from tcat2m_jax.nn.movement_decoder import MovementConvDecoder
 from tcat2m_jax.ops.evaluator_losses import matched_mismatched_loss
 from tcat2m_jax.train.state import TrainState
-from tcat2m_jax.train.step import make_train_step
+from tcat2m_jax.train.step_builder import make_train_step
 
 
 def evaluator_sizes(config: Config, dim_word: int) -> dict[str, int]:
@@ -103,7 +103,7 @@ def match_objective(params, state: TrainState, batch: dict[str, jax.Array], key,
 
 
 def make_movement_step(model_def: ModelDef, config: Config):
-    """The jitted phase-1 step (`train/step.py`; optimizer: the `evaluator` section's)."""
+    """The jitted phase-1 step (`train/step_builder.py`; optimizer: the `evaluator` section's)."""
     ev = config.evaluator
     sizes = ("movement", config.data.feature_dim, ev.dim_movement_enc_hidden,
              ev.dim_movement_latent)
@@ -111,7 +111,7 @@ def make_movement_step(model_def: ModelDef, config: Config):
 
 
 def make_match_step(model_def: ModelDef, config: Config, dim_word: int):
-    """The jitted phase-2 step (`train/step.py`; optimizer: the `evaluator` section's)."""
+    """The jitted phase-2 step (`train/step_builder.py`; optimizer: the `evaluator` section's)."""
     return make_train_step(match_objective, model_def=model_def,
                            model_key=evaluator_model_key(config, dim_word),
                            train=config.evaluator, static={"margin": config.evaluator.margin})
@@ -119,7 +119,7 @@ def make_match_step(model_def: ModelDef, config: Config, dim_word: int):
 
 def embed_batch(state: TrainState, batch: dict[str, jax.Array], index, *, model_def: ModelDef
                 ) -> dict[str, jax.Array]:
-    """`{"text": [B, D], "motion": [B, D]}` embeddings of a phase-2 batch (`train/step.py`'s
+    """`{"text": [B, D], "motion": [B, D]}` embeddings of a phase-2 batch (`train/step_builder.py`'s
     evaluation hook; `index` unused)."""
     del index
     model = merge_model(model_def, state.params, state.model_state)

@@ -3,7 +3,7 @@
 `MetricsLogger.write(step, scalars)` appends one JSON line `{"step": s, **scalars}` and the same
 scalars to TensorBoard; on resume, lines with `step >` the restored step are dropped first, so a
 killed-and-resumed run's log reads like an uninterrupted one. The progress bar is
-`io/progress.py`'s (shared with the evaluation).
+`runtime/progress.py`'s (shared with the evaluation).
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from tcat2m_jax.io.progress import Progress
+from tcat2m_jax.runtime.progress import Progress
 from tcat2m_jax.train.checkpoint import Checkpointer, CheckpointWriteError
 from tcat2m_jax.train.logging import MetricsLogger
 from tcat2m_jax.train.workdir_lock import stage_lock

@@ -3,13 +3,13 @@
 All three run in the same run directory as the tokenizer, after `train_vq`::
 
     W/config.json                  the run's Config (checked on resume)
-    W/vq/final/                    the frozen tokenizer (`io.run_dir.load_vq`)
+    W/vq/final/                    the frozen tokenizer (`store.run_dir.load_vq`)
     W/cache/text/                  pooled text features of every caption (TextFeatureCache)
     W/cache/tokens-<split>-*.npz   RVQ codes of every clip (`token_cache.py`)
     W/<stage>/checkpoints/         orbax checkpoints, exact resume (`train/loop.py`)
     W/<stage>/metrics.jsonl, tensorboard/
     W/<stage>/final/               the trained module alone, for `tcat2m_jax.load(W)`
-                                   (`io/run_dir.py`); written only when the stage completes
+                                   (`store/run_dir.py`); written only when the stage completes
     W/<stage>/best/                with `evaluator_run=`: the module at the lowest validation
                                    FID so far, and best.json (`train/best_checkpoint.py`)
     W/<stage>/train.lock           held while the stage trains (`workdir_lock.py`)
@@ -29,8 +29,10 @@ from typing import Any
 import jax
 
 from tcat2m_jax.config import Config
-from tcat2m_jax.io.final_dir import starts_from_final
-from tcat2m_jax.io.run_dir import (
+from tcat2m_jax.nn.build import build_stage_model
+from tcat2m_jax.nn.model_state import count_params, split_model
+from tcat2m_jax.store.final import starts_from_final
+from tcat2m_jax.store.run_dir import (
     check_stage_config,
     export_stage,
     load_evaluator_run,
@@ -39,12 +41,10 @@ from tcat2m_jax.io.run_dir import (
     text_encoder_for,
     vq_export_step,
 )
-from tcat2m_jax.nn.model_state import count_params, split_model
-from tcat2m_jax.nn.models import build_stage_model
 from tcat2m_jax.train.loop import options_from, train_loop
 from tcat2m_jax.train.sharding import check_batch_divisible, data_mesh, replicate, shard_batch
 from tcat2m_jax.train.state import TrainState, init_state
-from tcat2m_jax.train.step import eval_hook
+from tcat2m_jax.train.step_builder import eval_hook
 from tcat2m_jax.train.token_cache import TokenSet, cached_token_set
 from tcat2m_jax.train.transformer_step import (
     make_transformer_step,
@@ -59,7 +59,7 @@ EVAL_SEED = 4321
 
 def _token_sets(config: Config, data_dir: Path, workdir: Path) -> tuple[TokenSet, TokenSet | None]:
     from tcat2m_jax.data.dataset import MotionDataset
-    from tcat2m_jax.io.text_cache import TextFeatureCache
+    from tcat2m_jax.store.text_cache import TextFeatureCache
 
     if not data_dir.is_dir():
         raise FileNotFoundError(f"--data {data_dir}: dataset directory not found")

@@ -1,6 +1,6 @@
 """Training stages of the masked transformer, the residual transformer and the length estimator.
 
-All three train with `train/step.py`'s step and `train/state.py`'s state (optimizer: the
+All three train with `train/step_builder.py`'s step and `train/state.py`'s state (optimizer: the
 `transformer_train` section, `train/optimizer.py`); only the loss differs:
 
 - `mask_loss`: MaskGIT/BERT masking of the base-layer codes (`ops.masking.training_mask`:
@@ -29,12 +29,12 @@ import jax
 import jax.numpy as jnp
 
 from tcat2m_jax.config import Config
+from tcat2m_jax.nn.build import STAGES
 from tcat2m_jax.nn.model_state import ModelDef, merge_model
-from tcat2m_jax.nn.models import STAGES
 from tcat2m_jax.ops.masking import lengths_to_mask, training_mask
 from tcat2m_jax.ops.transformer_losses import condition_drop, masked_cross_entropy, residual_layer
 from tcat2m_jax.train.state import TrainState
-from tcat2m_jax.train.step import make_train_step
+from tcat2m_jax.train.step_builder import make_train_step
 
 Stage = str  # "mask" | "res" | "length"
 
@@ -110,7 +110,7 @@ def transformer_model_key(stage: Stage, config: Config, text_dim: int) -> tuple:
 def transformer_objective(params, state: TrainState, batch: dict[str, jax.Array],
                           key: jax.Array, *, model_def: ModelDef, stage: Stage,
                           cond_drop_prob: float, unit_length: int):
-    """The objective of `train/step.py`: the stage's loss with dropout on (module docstring);
+    """The objective of `train/step_builder.py`: the stage's loss, dropout on (module docstring);
     `key` split into the dropout streams' key and the loss's (masking, condition drop)."""
     k_model, k_loss = jax.random.split(key)
     model = merge_model(model_def, params, state.model_state, k_model)
@@ -122,7 +122,7 @@ def transformer_objective(params, state: TrainState, batch: dict[str, jax.Array]
 
 def make_transformer_step(model_def: ModelDef, stage: Stage, config: Config, text_dim: int, *,
                           mesh=None, donate: bool = True):
-    """`step(state, batch) -> (state, metrics)` of `stage`, jitted once (`train/step.py`);
+    """`step(state, batch) -> (state, metrics)` of `stage`, jitted once (`train/step_builder.py`);
     with `mesh`, the state replicated and every batch array split over the `data` axis."""
     return make_train_step(transformer_objective, model_def=model_def,
                            model_key=transformer_model_key(stage, config, text_dim),

@@ -7,7 +7,7 @@ Run directory layout::
     W/vq/metrics.jsonl            train/* every log_every steps, val/* every eval_every steps
     W/vq/tensorboard/             the same scalars as TensorBoard event files
     W/vq/final/                   the tokenizer alone (params, mean/std, codebooks) for
-                                  inference and the transformer stages (`io.run_dir.load_vq`);
+                                  inference and the transformer stages (`store.run_dir.load_vq`);
                                   written only when training completes (not when interrupted)
     W/vq/train.lock               held while training (`workdir_lock.py`)
 
@@ -30,14 +30,14 @@ from typing import Any
 import jax
 
 from tcat2m_jax.config import Config
-from tcat2m_jax.io.final_dir import starts_from_final
-from tcat2m_jax.io.run_dir import (
+from tcat2m_jax.nn.build import build_tokenizer
+from tcat2m_jax.nn.model_state import ModelDef, count_params, split_model
+from tcat2m_jax.store.final import starts_from_final
+from tcat2m_jax.store.run_dir import (
     check_stage_config,
     export_vq,
     load_vq,
 )
-from tcat2m_jax.nn.model_state import ModelDef, count_params, split_model
-from tcat2m_jax.nn.models import build_tokenizer
 from tcat2m_jax.train.loop import options_from, train_loop
 from tcat2m_jax.train.sharding import (
     check_batch_divisible,
@@ -46,7 +46,7 @@ from tcat2m_jax.train.sharding import (
     replicated,
     shard_batch,
 )
-from tcat2m_jax.train.step import eval_hook
+from tcat2m_jax.train.step_builder import eval_hook
 from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step, vq_batch_metrics, vq_model_key
 from tcat2m_jax.train.workdir_lock import stage_lock
 

@@ -17,7 +17,7 @@ The EMA codebook update is the forward's returned `codebook_state`, kept in the 
     vq_batch_metrics(state, motion, index, *, model_def, joints_num) -> validation metrics
     vq_model_key(config): what the tokenizer's graph is a function of (compile caches)
 
-The step is `train/step.py`'s, with this objective; its optimizer is `vq_train`'s
+The step is `train/step_builder.py`'s, with this objective; its optimizer is `vq_train`'s
 (`train/optimizer.py`: value clipping 0.1, AdamW(0.9, 0.99)).
 """
 
@@ -36,7 +36,7 @@ from tcat2m_jax.ops import losses
 from tcat2m_jax.ops.quantize import ema_init, sample_num_active
 from tcat2m_jax.ops.tcc import alignment_loss
 from tcat2m_jax.train.state import TrainState, init_state
-from tcat2m_jax.train.step import make_train_step
+from tcat2m_jax.train.step_builder import make_train_step
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -87,7 +87,7 @@ def vq_loss(params, model_state, codebooks, motion, cycles, keys, num_active, *,
 def vq_objective(params, state: TrainState, batch: dict[str, jax.Array], key: jax.Array, *,
                  model_def: ModelDef, data: DataConfig, vq: VQConfig, tcc: TCCConfig,
                  weights: LossWeights):
-    """The objective of `train/step.py`: `batch` holds `motion [B, T, F]` float32 and
+    """The objective of `train/step_builder.py`: `batch` holds `motion [B, T, F]` float32 and
     `cycles [P, L]` int32; `key` is split into dropout / quantizer / model keys."""
     k_drop, k_quant, k_model = jax.random.split(key, 3)
     keys = {"quantize_dropout": k_drop, "quantize": k_quant, "model": k_model}
@@ -117,7 +117,8 @@ def vq_static(config: Config) -> dict[str, Any]:
 
 
 def vq_model_key(config: Config) -> tuple:
-    """What the tokenizer's graph is a function of (the compile caches' key, `train/step.py`)."""
+    """What the tokenizer's graph is a function of (the compile caches' key,
+    `train/step_builder.py`)."""
     return ("tokenizer", config.data, config.vq)
 
 
@@ -127,7 +128,7 @@ def make_vq_step(model_def: ModelDef, config: Config, *, mesh=None, donate: bool
     With `mesh` (`sharding.data_mesh()`), the state is replicated and `batch["motion"]` split
     over the `data` axis (`batch["cycles"]` index the global batch and are replicated). Configs
     that differ only in fields the step does not read (e.g. `num_steps`) share one compiled
-    step (`train/step.py`)."""
+    step (`train/step_builder.py`)."""
     return make_train_step(vq_objective, model_def=model_def, model_key=vq_model_key(config),
                            train=config.vq_train, static=vq_static(config), mesh=mesh,
                            layout={"motion": "split", "cycles": "replicated"}, donate=donate)

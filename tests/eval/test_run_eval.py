@@ -2,7 +2,7 @@
 
 The run is trained for a few steps on the synthetic dataset (as tests/test_end_to_end.py); the
 evaluator is a randomly initialised `T2MEvaluator` at small sizes, saved as an `.npz` in the
-official `finest.tar` key layout (the importer's names, `io/import_evaluator.py`); the GloVe
+official `finest.tar` key layout (the importer's names, `official/evaluator.py`); the GloVe
 vectors are random over the real vocabulary (`../shared/data/glove`) when present, else over
 a tiny vocabulary of the synthetic captions. The numbers are meaningless; the tests check the
 structure, determinism, and contracts that hold for any weights (ground truth against itself:
@@ -35,7 +35,7 @@ GEN_METRICS = {"top1", "top2", "top3", "matching_score", "fid", "diversity", "mu
 
 def _export_evaluator(ev: T2MEvaluator) -> dict[str, np.ndarray]:
     """Our modules -> the official state_dict names and torch layouts (inverse of the
-    importer's table in io/import_evaluator.py)."""
+    importer's table in official/evaluator.py)."""
     out = {}
 
     def linear(name, lin):

@@ -63,7 +63,7 @@ def test_the_tokenizer_alone_measures_as_in_the_report(tiny_run, evaluator_dir, 
     import dataclasses
 
     import tcat2m_jax
-    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.store.run_dir import load_evaluator_run
 
     pipe = tcat2m_jax.load(tiny_run["workdir"])
     config = dataclasses.replace(pipe.config.eval, **report["eval_config"])
@@ -118,7 +118,7 @@ def test_missing_and_incompatible_evaluator(tiny_run, evaluator_dir, tmp_path, c
     shutil.copytree(evaluator_dir / "evaluator" / "final", other / "evaluator" / "final")
     meta_path = other / "evaluator" / "final" / "meta.json"
     meta = json.loads(meta_path.read_text())
-    from tcat2m_jax.io.run_dir import load_evaluator_run
+    from tcat2m_jax.store.run_dir import load_evaluator_run
 
     run = load_evaluator_run(other)
     run.evaluator.dim_pose = 251

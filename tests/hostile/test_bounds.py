@@ -60,7 +60,7 @@ def test_check_num_samples_takes_the_limits():
 
 def test_pipeline_generate_refuses_num_samples_past_the_limit(tmp_path):
     import tcat2m_jax
-    from tcat2m_jax.io.shipped import shipped_run
+    from tcat2m_jax.store.shipped import shipped_run
 
     pipe = tcat2m_jax.load(shipped_run("small-synth", cache_dir=tmp_path / "models"))
     with pytest.raises(ValueError, match=rf"num_samples: expected an integer in "

@@ -177,7 +177,7 @@ def test_data_synth_that_runs_out_midway_names_the_file_and_leaves_no_partial_on
 
 
 def test_generate_onto_a_full_disk_is_one_line_and_leaves_no_file(small_disk, tmp_path, capfd):
-    from tcat2m_jax.io.shipped import shipped_run
+    from tcat2m_jax.store.shipped import shipped_run
 
     run = shipped_run("small-synth", cache_dir=tmp_path / "models")
     disk = small_disk("4m")

@@ -76,7 +76,7 @@ def test_a_npy_header_claiming_1e12_elements_is_refused_before_allocating(
 
 
 def test_a_dataset_motion_with_a_lying_header_is_skipped_with_its_reason(tmp_path):
-    from tcat2m_jax.data.arrays import read_float_array
+    from tcat2m_jax.formats.npy import read_float_array
 
     f = _lying_npy(tmp_path / "m.npy", (10**9, 263))
     with pytest.raises(ValueError, match=r"motion .*m.npy: not a readable .npy array \(its "
@@ -85,7 +85,7 @@ def test_a_dataset_motion_with_a_lying_header_is_skipped_with_its_reason(tmp_pat
 
 
 def test_a_truncated_but_honest_header_still_reads_as_damaged(tmp_path):
-    from tcat2m_jax.data.arrays import read_float_array
+    from tcat2m_jax.formats.npy import read_float_array
 
     path = tmp_path / "t.npy"
     np.save(path, np.zeros((100, 3), np.float32))
@@ -121,7 +121,7 @@ def test_export_fps_zero_is_refused_not_replaced_by_20(tmp_path, capsys):
 
 
 def test_render_frames_refuses_frames_that_would_not_fit_in_memory():
-    from tcat2m_jax.io.render import render_frames
+    from tcat2m_jax.export.render import render_frames
 
     with pytest.raises(ValueError, match=r"size: 2000 frames of 4096 x 4096 pixels need 93.8 GiB"):
         render_frames(np.zeros((2000, 22, 3)), size=(4096, 4096))
@@ -129,9 +129,10 @@ def test_render_frames_refuses_frames_that_would_not_fit_in_memory():
 
 @pytest.mark.parametrize("writer", ["bvh", "json", "gif", "smpl"])
 def test_writers_refuse_an_infinite_or_zero_fps(tmp_path, writer):
-    from tcat2m_jax.io.export import write_bvh, write_json
-    from tcat2m_jax.io.render import render_animation
-    from tcat2m_jax.io.smpl_npz import write_smpl_npz
+    from tcat2m_jax.export.bvh import write_bvh
+    from tcat2m_jax.export.joints import write_json
+    from tcat2m_jax.export.render import render_animation
+    from tcat2m_jax.export.smpl_npz import write_smpl_npz
 
     joints = np.cumsum(np.full((4, 22, 3), 0.01), axis=0)
     for fps in (float("inf"), 0.0, -1.0, float("nan")):
@@ -159,7 +160,7 @@ def test_joints_of_huge_finite_values_are_refused(tmp_path, capsys, value):
     assert rc == 2 and f"MOTION {motion}: holds a value of magnitude" in err
     assert "expected at most 1e+06" in err
     assert not (tmp_path / "e").exists()
-    from tcat2m_jax.io.export import write_bvh
+    from tcat2m_jax.export.bvh import write_bvh
 
     with pytest.raises(ValueError, match="joints: holds a value of magnitude"):
         write_bvh(np.full((6, 22, 3), value), tmp_path / "a.bvh")
@@ -487,7 +488,7 @@ def test_demo_with_too_few_clips_per_category_is_refused_at_once(tmp_path, capsy
     ("[1, 2]", "TypeError"),
 ])
 def test_an_edited_stage_meta_json_names_the_file_and_the_stage(tmp_path, meta, message):
-    from tcat2m_jax.io.run_dir import load_stage
+    from tcat2m_jax.store.run_dir import load_stage
 
     final = tmp_path / "w" / "mask" / "final"
     (final / "state").mkdir(parents=True)

@@ -128,7 +128,7 @@ def test_a_folder_inside_the_output_that_is_a_symlink_is_refused(tmp_path, victi
         fs.inside(out, "sub/frame_0000.obj")
     with pytest.raises(FileExistsError, match="is a symlink; refusing to write through it"):
         fs.make_dir(out / "sub")
-    from tcat2m_jax.io.outputs import check_outputs
+    from tcat2m_jax.export.folder import check_outputs
 
     with pytest.raises(ValueError, match="sub is a symlink"):
         check_outputs([out / "sub" / "frame_0000.obj"], overwrite=True, root=out)
@@ -276,7 +276,7 @@ def test_eval_write_json_refuses_unless_overwrite(tmp_path, victim):
 
 
 def _bvh_folder(tmp_path, shared_data, names):
-    from tcat2m_jax.io.bvh import write_bvh
+    from tcat2m_jax.export.bvh import write_bvh
 
     src = tmp_path / "mocap"
     src.mkdir(exist_ok=True)
@@ -308,7 +308,7 @@ def test_data_from_bvh_into_an_existing_dataset_is_refused_then_replaced_whole(
 
 
 def test_from_bvh_skips_a_caption_that_is_not_a_regular_file(tmp_path, shared_data):
-    from tcat2m_jax.io.bvh_dataset import bvh_folder_to_dataset
+    from tcat2m_jax.data.bvh_dataset import bvh_folder_to_dataset
 
     src = _bvh_folder(tmp_path, shared_data, ["walk", "fifo"])
     os.mkfifo(src / "fifo.txt")  # read forever before: now refused without blocking
@@ -335,7 +335,7 @@ def test_a_directory_planted_at_an_output_name_is_refused_even_with_overwrite(tm
 
 
 def test_a_symlinked_mesh_folder_is_refused_before_anything_is_written(tmp_path, victim):
-    from tcat2m_jax.io.outputs import check_bundle
+    from tcat2m_jax.export.folder import check_bundle
 
     out = tmp_path / "out"
     out.mkdir()
@@ -356,8 +356,8 @@ RAW_WRITES = re.compile(r"(?<!fs)\.write_(text|bytes)\(|\bnp\.savez?\(|\bopen\([
 # file -> why its raw writes are safe (each names what it writes).
 ALLOWED = {
     "fs.py": "the safe writer itself",
-    "io/text_cache.py": "shards written inside its own fresh mkdtemp folder, then renamed",
-    "io/shipped.py": ".sha256 written inside its own fresh mkdtemp folder, then renamed",
+    "store/text_cache.py": "shards written inside its own fresh mkdtemp folder, then renamed",
+    "store/shipped.py": ".sha256 written inside its own fresh mkdtemp folder, then renamed",
     "train/logging.py": "appends to the run's own metrics.jsonl (opened once, 'a')",
     "serve/service.py": "np.save into an in-memory buffer for a download",
 }

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from tcat2m_jax.io.import_vq import load_decoder, load_encoder
 from tcat2m_jax.nn.conv import Decoder, Encoder, Resnet1D
+from tcat2m_jax.official.tokenizer import load_decoder, load_encoder
 
 TOL = 1e-5
 KW = dict(width=32, down_t=2, stride_t=2, depth=3, dilation_growth_rate=3)

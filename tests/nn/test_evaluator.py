@@ -1,6 +1,6 @@
 """T2M evaluator networks against the official PyTorch modules (`eval_*.npz`, produced by running
 `models/t2m_eval_modules.py` / `t2m_eval_wrapper.py` of Giat995/TCA-T2M @2afa644 with torch
-2.13.0 CPU, golden README "Evaluator modules"), loaded through `io.import_evaluator`."""
+2.13.0 CPU, golden README "Evaluator modules"), loaded through `official.evaluator`."""
 
 from __future__ import annotations
 
@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from tcat2m_jax.io.import_evaluator import (
-    import_motion_encoder,
-    import_movement_encoder,
-    import_text_encoder,
-)
 from tcat2m_jax.nn.evaluator import (
     MotionEncoderBiGRUCo,
     MovementConvEncoder,
     T2MEvaluator,
     TextEncoderBiGRUCo,
+)
+from tcat2m_jax.official.evaluator import (
+    import_motion_encoder,
+    import_movement_encoder,
+    import_text_encoder,
 )
 
 TOL = 1e-5

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from flax import nnx
 
-from tcat2m_jax.io.import_transformers import import_length_estimator
 from tcat2m_jax.nn.length_estimator import LengthEstimator, lengths_from_logits
+from tcat2m_jax.official.transformers import import_length_estimator
 
 
 def _build(**kw) -> LengthEstimator:

@@ -28,9 +28,9 @@ from flax import nnx
 
 from tcat2m_jax import kernels
 from tcat2m_jax.config import TransformerConfig
-from tcat2m_jax.io.import_transformers import import_mask_transformer
 from tcat2m_jax.kernels.embed import embed_project
 from tcat2m_jax.nn.mask_transformer import MaskTransformer, sinusoidal_positions
+from tcat2m_jax.official.transformers import import_mask_transformer
 from tcat2m_jax.ops.sampling import masked_decode
 
 TINY = TransformerConfig(latent_dim=64, num_layers=2, num_heads=4, ff_dim=128, dropout=0.0)

@@ -20,8 +20,8 @@ import pytest
 from flax import nnx
 
 from tcat2m_jax.config import TransformerConfig
-from tcat2m_jax.io.import_transformers import import_residual_transformer
 from tcat2m_jax.nn.residual_transformer import ResidualTransformer
+from tcat2m_jax.official.transformers import import_residual_transformer
 from tcat2m_jax.ops.sampling import residual_decode
 
 FIXTURES = {"rtrans_text_shareweight": True, "rtrans_text_noshare": False}

@@ -2,7 +2,7 @@
 
 Golden fixtures rvqvae_frb / rvqvae_nofrb: the official `models/vq/model.py::RVQVAE` (width 32,
 code_dim 32, 16 codes, 3 quantizers, KCB "frb" with 6 layers, 8 heads, ff 2048) in eval mode
-(Giat995/TCA-T2M @ 2afa644, torch 2.13.0 CPU), loaded through `io.import_vq`. The official
+(Giat995/TCA-T2M @ 2afa644, torch 2.13.0 CPU), loaded through `official.tokenizer`. The official
 behaviours are selected with the `official_*` switches of VQConfig.
 """
 
@@ -18,8 +18,8 @@ import pytest
 from flax import nnx
 
 from tcat2m_jax.config import DataConfig, VQConfig
-from tcat2m_jax.io.import_vq import load_rvqvae
 from tcat2m_jax.nn.rvq_vae import RVQVAE, count_params
+from tcat2m_jax.official.tokenizer import load_rvqvae
 from tcat2m_jax.ops import quantize as vq_ops
 
 TOL = 1e-5

@@ -131,8 +131,9 @@ def test_edit_by_reference_and_by_features_keeps_the_frames_outside_the_range(li
 # The MP4 writer starts ffmpeg (fork + exec at once), which JAX's fork warning also reports.
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")
 def test_downloads_are_the_package_formats_of_the_stored_motion(live, tmp_path):
-    from tcat2m_jax.io.export import JOINT_NAMES, bvh_forward_kinematics, read_bvh
-    from tcat2m_jax.io.motion_export import export_motion
+    from tcat2m_jax.export import export_motion
+    from tcat2m_jax.export.bone_names import JOINT_NAMES
+    from tcat2m_jax.formats.bvh import bvh_forward_kinematics, read_bvh
 
     doc = live.json("/api/generate", {"prompt": "a person waves", "length": 60, "seed": 3})[1]
     sample = doc["samples"][0]

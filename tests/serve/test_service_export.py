@@ -1,5 +1,5 @@
 """`Service.export` without a trained run: a format the motion's skeleton cannot be written in is
-a 404 naming the format and the reason (the message of `io.motion_export`)."""
+a 404 naming the format and the reason (the message of `export`)."""
 
 from __future__ import annotations
 

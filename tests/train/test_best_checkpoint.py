@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from tcat2m_jax.io.run_dir import load_evaluator_run, load_stage
+from tcat2m_jax.store.run_dir import load_evaluator_run, load_stage
 from tcat2m_jax.train.evaluator_loop import train_evaluator
 from tcat2m_jax.train.logging import read_jsonl
 from tcat2m_jax.train.transformer_loop import train_mask, train_res

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from tcat2m_jax.config import load_config
-from tcat2m_jax.io.run_dir import load_evaluator_run, weights_digest
+from tcat2m_jax.store.run_dir import load_evaluator_run, weights_digest
 from tcat2m_jax.train.evaluator_loop import train_evaluator
 from tcat2m_jax.train.logging import read_jsonl
 

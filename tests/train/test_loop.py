@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from tcat2m_jax.io.run_dir import check_or_write_config
+from tcat2m_jax.store.run_dir import check_or_write_config
 from tcat2m_jax.train.checkpoint import Checkpointer
 from tcat2m_jax.train.logging import read_jsonl
 from tcat2m_jax.train.loop import NonFiniteLossError
@@ -101,7 +101,7 @@ def test_config_check(tmp_path):
 def test_progress_line_and_log_truncation(tmp_path):
     import io
 
-    from tcat2m_jax.io.progress import Progress
+    from tcat2m_jax.runtime.progress import Progress
     from tcat2m_jax.train.logging import MetricsLogger
 
     stream = io.StringIO()

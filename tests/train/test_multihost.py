@@ -2,7 +2,7 @@
 --distributed`): they join, agree on the loss of an uninterrupted single-process run step for
 step, export one `final/` together, and exit 0. This is the multi-host path of
 `train/sharding.host_local_to_global`, `train/loop.py` (process 0 logs) and
-`io/final_dir.write_final` (every process saves, process 0 renames), on two CPU processes of
+`store/final.write_final` (every process saves, process 0 renames), on two CPU processes of
 one machine (gloo collectives)."""
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def test_two_processes_agree_with_one_on_the_loss(tmp_path):
     # stdout: the summary JSON (gloo may print a line of its own before it)
     summaries = [json.loads(out[out.index("{"):]) for out, _ in outs]
     assert summaries[0]["final_step"] == summaries[1]["final_step"] == 4
-    from tcat2m_jax.io.run_dir import load_vq
+    from tcat2m_jax.store.run_dir import load_vq
 
     load_vq(tmp_path / "multi")  # the final/ both processes wrote restores
     assert not (tmp_path / "multi" / "vq" / "final.tmp").exists()

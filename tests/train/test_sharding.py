@@ -23,7 +23,7 @@ chex.set_n_cpu_devices(8)  # before JAX starts its backend
 import jax, numpy as np
 from _micro import micro_config, random_batch
 from tcat2m_jax.train.sharding import data_mesh, replicate, replicated, shard_batch
-from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.nn.build import build_tokenizer
 from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 assert len(jax.devices()) == 8, jax.devices()
 config = micro_config()

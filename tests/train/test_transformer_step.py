@@ -1,4 +1,4 @@
-"""The transformer stages' training steps (train/transformer_step.py through train/step.py):
+"""The transformer stages' training steps (train/transformer_step.py through train/step_builder.py):
 one compilation, exact resume from a checkpoint, the optimizer the config describes, and the
 token cache's invalidation."""
 
@@ -17,12 +17,12 @@ from tcat2m_jax.config import (
     TransformerTrainConfig,
     VQConfig,
 )
-from tcat2m_jax.nn.models import build_stage_model
+from tcat2m_jax.nn.build import build_stage_model
 from tcat2m_jax.train.checkpoint import Checkpointer
 from tcat2m_jax.train.optimizer import make_optimizer
 from tcat2m_jax.train.schedules import learning_rate_schedule
 from tcat2m_jax.train.state import init_state
-from tcat2m_jax.train.step import make_train_step
+from tcat2m_jax.train.step_builder import make_train_step
 from tcat2m_jax.train.token_cache import TokenSet, cached_token_set
 from tcat2m_jax.train.transformer_step import (
     make_transformer_step,

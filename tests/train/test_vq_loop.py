@@ -13,7 +13,7 @@ import pytest
 
 from tcat2m_jax.config import Config
 from tcat2m_jax.data.dataset import MotionDataset
-from tcat2m_jax.io.run_dir import load_vq
+from tcat2m_jax.store.run_dir import load_vq
 from tcat2m_jax.train.logging import read_jsonl
 from tcat2m_jax.train.vq_loop import train_vq
 
@@ -70,7 +70,7 @@ def test_outputs(reference, config):
     model, codebooks = load_vq(work)
     assert codebooks.codebook.shape == (2, 16, 16)
     # The exported tokenizer is the last checkpoint's model (params and codebooks).
-    from tcat2m_jax.nn.models import build_tokenizer
+    from tcat2m_jax.nn.build import build_tokenizer
     from tcat2m_jax.train.checkpoint import Checkpointer
     from tcat2m_jax.train.vq_step import init_vq_state
 

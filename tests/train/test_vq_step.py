@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from tcat2m_jax.nn.models import build_tokenizer
+from tcat2m_jax.nn.build import build_tokenizer
 from tcat2m_jax.train.schedules import learning_rate_schedule
 from tcat2m_jax.train.vq_step import init_vq_state, make_vq_step
 
@@ -73,7 +73,7 @@ def test_bad_batch_shape_message(two_steps):
 def test_two_tokenizers_get_their_own_step_and_evaluation():
     """Equal loss settings, another graph (the KCB off / on): another compiled step and
     evaluation for each (the compile caches are keyed by the model's graph, `vq_model_key`)."""
-    from tcat2m_jax.train.step import eval_hook
+    from tcat2m_jax.train.step_builder import eval_hook
     from tcat2m_jax.train.vq_step import vq_batch_metrics, vq_model_key
 
     base = micro_config(use_kcb=False)
