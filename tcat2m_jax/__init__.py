@@ -7,7 +7,10 @@
 
 from __future__ import annotations
 
+from tcat2m_jax import moved
 from tcat2m_jax.runtime.malloc import tune_malloc, tune_malloc_if_requested
+
+moved.install()  # release 0.1's import paths, for one release (tcat2m_jax/moved.py)
 
 __version__ = "0.1.0"
 

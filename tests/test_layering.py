@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = "tcat2m_jax"
 # Package (first name under tcat2m_jax, or a root module) -> floor. 5.x: one floor, ordered.
 FLOORS = {
-    "config": 1, "runtime": 1, "formats": 1, "fs": 1,
+    "config": 1, "runtime": 1, "formats": 1, "fs": 1, "moved": 1,
     "motion": 2, "kernels": 2, "ops": 2.1,
     "export": 2.5,
     "nn": 3,
