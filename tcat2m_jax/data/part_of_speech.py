@@ -143,9 +143,17 @@ def lemmatize_verb(word: str) -> str:
     return word
 
 
+# Plurals the suffix rules cannot undo (spaCy's lemmas, as HumanML3D's tokens have them).
+IRREGULAR_NOUNS: dict[str, str] = {"feet": "foot", "teeth": "tooth", "men": "man",
+                                   "women": "woman", "people": "person", "children": "child"}
+
+
 def lemmatize_noun(word: str) -> str:
-    """Singular of a plural noun by suffix rules (`"arms" -> "arm"`, `"boxes" -> "box"`)."""
+    """Singular of a plural noun: irregulars, then suffix rules (`"arms" -> "arm"`, `"boxes" ->
+    "box"`, `"feet" -> "foot"`)."""
     word = word.lower()
+    if word in IRREGULAR_NOUNS:
+        return IRREGULAR_NOUNS[word]
     if len(word) > 4 and word.endswith("ies"):
         return word[:-3] + "y"
     if len(word) > 3 and word.endswith(("ches", "shes", "xes", "sses")):

@@ -17,24 +17,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LEMMAS", "TEMPLATES", "caption_lines", "format_line", "parse_tokens"]
+from tcat2m_jax.data.part_of_speech import lemmatize_noun, lemmatize_verb
 
-# Lemmas of the inflected NOUN / VERB surface words the templates use (spaCy's would be the same).
-LEMMAS = {
-    "walks": "walk", "walking": "walk", "strolls": "stroll", "steps": "step", "runs": "run",
-    "running": "run", "jogs": "jog", "jogging": "jog", "sprints": "sprint", "jumps": "jump",
-    "jumping": "jump", "hops": "hop", "leaps": "leap", "sits": "sit", "sitting": "sit",
-    "stands": "stand", "standing": "stand", "gets": "get", "rises": "rise", "waves": "wave",
-    "waving": "wave", "kicks": "kick", "kicking": "kick", "turns": "turn", "turning": "turn",
-    "spins": "spin", "rotates": "rotate", "squats": "squat", "squatting": "squat",
-    "crouches": "crouch", "crawls": "crawl", "crawling": "crawl", "does": "do", "doing": "do",
-    "punches": "punch", "punching": "punch", "throws": "throw", "boxes": "box", "boxing": "box",
-    "lowers": "lower", "takes": "take", "moves": "move", "raises": "raise", "raising": "raise",
-    "curves": "curve", "goes": "go", "hands": "hand", "arms": "arm", "legs": "leg",
-    "feet": "foot", "jacks": "jack", "times": "time", "knees": "knee", "hips": "hip",
-    "circles": "circle", "bends": "bend", "lifts": "lift", "swings": "swing",
-    "fours": "four", "spreads": "spread", "degrees": "degree", "quarters": "quarter",
-}  # fmt: skip
+__all__ = ["TEMPLATES", "caption_lines", "format_line", "lemma_of", "parse_tokens"]
 
 _SUBJECTS = (
     "a/DET person/NOUN", "someone/PRON", "a/DET man/NOUN", "a/DET woman/NOUN",
@@ -223,13 +208,20 @@ _AGREEMENT = {
 }
 
 
+def lemma_of(word: str, tag: str) -> str:
+    """HumanML3D writes NOUN and VERB tokens as lemmas (`data/part_of_speech.py`'s rules)."""
+    if tag == "VERB":
+        return lemmatize_verb(word)
+    return lemmatize_noun(word) if tag == "NOUN" else word
+
+
 def format_line(tokens: list[str], *, period: bool = True) -> str:
     """`["walks/VERB", ...]` -> `"caption#walk/VERB ...#0.0#0.0"` (NOUN/VERB lemmatised)."""
     words, tagged = [], []
     for tok in tokens:
         word, tag = tok.rsplit("/", 1)
         words.append(word)
-        lemma = LEMMAS.get(word, word) if tag in ("NOUN", "VERB") else word
+        lemma = lemma_of(word, tag)
         tagged.append(f"{lemma.lower()}/{tag}")
     caption = " ".join(words) + ("." if period else "")
     return f"{caption}#{' '.join(tagged)}#0.0#0.0"

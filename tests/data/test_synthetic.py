@@ -162,7 +162,7 @@ def test_caption_lines_are_humanml3d_format(category):
                 assert word == word.lower() and word.isalpha(), line
                 if tag in ("VERB", "NOUN"):
                     # HumanML3D writes NOUN/VERB as lemmas: no inflected form may leak through.
-                    assert word not in synth_captions.LEMMAS, line
+                    assert synth_captions.lemma_of(word, tag) == word, line
 
 
 def test_captions_follow_the_attributes():
