@@ -306,7 +306,7 @@ def test_set_overrides_reach_every_training_stage(tmp_path, capsys, monkeypatch,
 ])
 def test_bad_set_values_are_one_line_errors(bare_run, tmp_path, capsys, monkeypatch, argv,
                                             message):
-    from tcat2m_jax import demo
+    from tcat2m_jax.cli import demo
 
     monkeypatch.setattr(demo, "run_demo", lambda *a, **k: pytest.fail("demo ran"))
     _files(tmp_path)

@@ -11,9 +11,10 @@ Floors, lowest first; a module may import its own package and anything on a lowe
     5  io, eval, train                          side by side, one way: train may use eval and
                                                 io, eval may use io, io neither
     6  pipeline                                 the Python API
-    7  tcat2m_jax (its __init__), demo,         the package's face, the demo, the CLI's
-       cli_checks, config_overrides, serve      checks and --set, the HTTP server
-    8  cli                                      the command line
+    7  tcat2m_jax (its __init__),               the package's face, --set, the HTTP server
+       config_overrides, serve
+    8  cli                                      the command line: its commands, their checks,
+                                                the demo
 
 Every import counts, those inside functions too (a lazy import still runs when called), read
 with `ast` from the source (nothing is imported). A module of the package that no floor names
@@ -38,7 +39,7 @@ FLOORS = {
     "io": 5.0, "eval": 5.1, "train": 5.2,
     "pipeline": 6,
     # "": the package's __init__
-    "": 7, "demo": 7, "cli_checks": 7, "serve": 7, "config_overrides": 7,
+    "": 7, "serve": 7, "config_overrides": 7,
     "cli": 8,
 }
 NO_FLAX = ("formats", "motion", "kernels", "ops", "tcc_params")

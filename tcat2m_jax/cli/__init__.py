@@ -1,6 +1,6 @@
 """`tcat2m` command line: the only module that parses arguments.
 
-Each subcommand validates its arguments first (`cli_checks.py`: files, folders, outputs,
+Each subcommand validates its arguments first (`cli/checks.py`: files, folders, outputs,
 lengths against the run's config), then calls one library function; heavy imports are deferred
 so that `tcat2m --help` is instant. `main` is the one error boundary: a known failure (see
 `INPUT_ERRORS`, `RUN_ERRORS`) becomes one line `tcat2m: error: ...`; anything else is a bug and
@@ -16,8 +16,8 @@ import sys
 import time
 from pathlib import Path
 
-from tcat2m_jax import cli_checks as checks
-from tcat2m_jax.cli_checks import CLIError
+from tcat2m_jax.cli import checks
+from tcat2m_jax.cli.checks import CLIError
 from tcat2m_jax.config import MAX_MOTIONS_PER_CALL, MAX_SAMPLES_PER_PROMPT, check_num_samples
 from tcat2m_jax.train.workdir_lock import WorkdirLockedError
 
@@ -412,7 +412,7 @@ def _generation_sets(args: argparse.Namespace, config) -> dict:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from tcat2m_jax.config import load_config
-    from tcat2m_jax.demo import run_demo
+    from tcat2m_jax.cli.demo import run_demo
 
     config = _apply_sets(args, load_config(args.config)) if args.set else args.config
     summary = run_demo(args.out, config=config, clips_per_category=args.clips_per_category,
@@ -1077,6 +1077,3 @@ def _one_line(error: BaseException, *, where: Path | None = None) -> str:
         text = str(error) or type(error).__name__
     return " ".join(text.split())
 
-
-if __name__ == "__main__":
-    sys.exit(main())
