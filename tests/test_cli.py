@@ -182,7 +182,7 @@ def test_locked_workdir_and_unwritable_outputs_are_one_line(tmp_path, capsys, mo
     def full_disk(args):
         raise OSError(28, "No space left on device", str(tmp_path / "x.npy"))
 
-    monkeypatch.setattr(cli, "cmd_data_synth", full_disk)
+    monkeypatch.setattr(cli.data, "cmd_data_synth", full_disk)
     assert cli.main(["data", "synth", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err  # the file, the free space of its folder, the system's words
     assert err.startswith(f"tcat2m: error: {tmp_path}/x.npy: the disk is full (") and \
@@ -193,7 +193,7 @@ def test_unexpected_errors_keep_their_traceback(tmp_path, monkeypatch):
     def bug(args):
         raise KeyError("a bug")
 
-    monkeypatch.setattr(cli, "cmd_data_synth", bug)
+    monkeypatch.setattr(cli.data, "cmd_data_synth", bug)
     with pytest.raises(KeyError, match="a bug"):
         cli.main(["data", "synth", "--out", str(tmp_path)])
 

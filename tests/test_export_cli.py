@@ -100,7 +100,7 @@ def test_a_body_model_that_cannot_be_fitted_is_one_line_and_leaves_nothing(share
 
 
 def test_flags_and_from_bvh_errors(tmp_path, capsys):
-    assert cli._FORMATS == FORMATS
+    assert cli.options.FORMATS == FORMATS
     args = cli.build_parser().parse_args(["generate", "a walk", "--run", "r", "--out", "o",
                                           "--export", "bvh,mp4"])
     assert args.export == ("bvh", "mp4") and args.body_model is None
@@ -114,7 +114,7 @@ def test_flags_and_from_bvh_errors(tmp_path, capsys):
         groups[argv[0]] = sorted(a.dest for a in group._group_actions if a.dest != "export")
         args = cli.build_parser().parse_args(argv + ["--branches", "fit", "--up", "y",
                                                      "--names", "rigify", "--scale", "100"])
-        assert cli._export_options(args) == {
+        assert cli.options.export_options(args) == {
             "clean_feet": True, "keep_root": True, "names": "rigify", "branches": "fit",
             "scale": 100.0, "up": "y", "gender": "neutral"}
     assert groups["generate"] == groups["edit"] == groups["export"]

@@ -30,12 +30,14 @@ prompts on this data, not how it compares with published models.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tcat2m_jax import fs
+from tcat2m_jax.cli.options import add_set_flag, apply_sets, positive_int, print_json
 
 if TYPE_CHECKING:
     from tcat2m_jax.config import Config
@@ -210,3 +212,42 @@ def quality_lines(q: dict[str, Any]) -> list[str]:
     if q.get("motion_checks"):
         lines += motion_check_lines(q["motion_checks"], prefix="[demo]   ")
     return lines
+
+
+# ---------------------------------------------------------------------------------------------
+# `tcat2m demo`
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from tcat2m_jax.config import load_config
+
+    config = apply_sets(args, load_config(args.config)) if args.set else args.config
+    summary = run_demo(args.out, config=config, clips_per_category=args.clips_per_category,
+                       seed=args.seed, steps=args.steps,
+                       shipped=None if args.shipped == "none" else args.shipped)
+    print_json({"out": summary["out"], "samples": summary["samples"],
+                "samples_small": summary.get("samples_small"),
+                "quality": summary.get("quality"),
+                "quality_shipped": summary.get("quality_shipped"),
+                "timings": summary["timings"]})
+    return 0
+
+
+def add_demo(sub) -> None:
+    """`tcat2m demo`."""
+    p = sub.add_parser("demo", help="the main job: synthetic data, tiny training, animations")
+    p.add_argument("--out", type=Path, default=Path("runs/demo"),
+                   help="folder for the dataset, the run and the samples")
+    p.add_argument("--config", default="tiny", help="preset name or path to a config .py")
+    p.add_argument("--clips-per-category", type=positive_int("--clips-per-category"),
+                   default=DEMO_CLIPS_PER_CATEGORY,
+                   help="synthetic clips per action (12 actions)")
+    p.add_argument("--steps", type=positive_int("--steps"), default=DEMO_STEPS,
+                   help="training steps of every stage (learning-rate milestones scaled "
+                        "with them)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the data and the samples")
+    p.add_argument("--shipped", default=SHIPPED_MODEL,
+                   help="also generate with this model shipped in the package (its SHA-256 "
+                        "checked), into OUT/samples_small; 'none': only the demo's own model")
+    add_set_flag(p)
+    p.set_defaults(func=cmd_demo)
