@@ -51,7 +51,7 @@ def test_steps_must_be_positive(capsys):
 
 
 # ---------------------------------------------------------------------------------------------
-# arguments checked before anything heavy is loaded (cli_checks.py), one line per failure
+# arguments checked before anything heavy is loaded (cli/checks.py), one line per failure
 
 
 def _files(tmp_path):
