@@ -37,7 +37,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from tcat2m_jax import fs
-from tcat2m_jax.cli.options import add_set_flag, apply_sets, positive_int, print_json
+from tcat2m_jax.cli.options import (
+    add_config_flag,
+    add_set_flag,
+    apply_sets,
+    positive_int,
+    print_json,
+)
 
 if TYPE_CHECKING:
     from tcat2m_jax.config import Config
@@ -238,7 +244,7 @@ def add_demo(sub) -> None:
     p = sub.add_parser("demo", help="the main job: synthetic data, tiny training, animations")
     p.add_argument("--out", type=Path, default=Path("runs/demo"),
                    help="folder for the dataset, the run and the samples")
-    p.add_argument("--config", default="tiny", help="preset name or path to a config .py")
+    add_config_flag(p, "preset name or path to a config .py")
     p.add_argument("--clips-per-category", type=positive_int("--clips-per-category"),
                    default=DEMO_CLIPS_PER_CATEGORY,
                    help="synthetic clips per action (12 actions)")

@@ -3,7 +3,8 @@
 Written once here and added by the commands that take them: `--set` (`add_set_flag`,
 `apply_sets`), the generation settings (`add_generation_flags`, `generation_sets`), the export
 options of generate, edit and export (`add_export_flags`, `export_options`), and the output
-flags of generate and edit (`add_run_flag`, `add_seed_flag`, `add_bundle_flags`).
+flags of generate and edit (`add_run_flag`, `add_seed_flag`, `add_bundle_flags`), and
+`--config` (`add_config_flag`).
 """
 
 from __future__ import annotations
@@ -75,6 +76,13 @@ def apply_sets(args: argparse.Namespace, config, *, sections=None):
     from tcat2m_jax.config_overrides import apply_overrides
 
     return apply_overrides(config, args.set, sections=sections)
+
+
+def add_config_flag(p: argparse.ArgumentParser,
+                    help_text: str = "preset name (tiny, humanml3d, kit) or path to a config "
+                                     ".py") -> None:
+    """`--config`: a preset name or a config .py (`config.load_config`), tiny by default."""
+    p.add_argument("--config", default="tiny", help=help_text)
 
 
 def _set_item(text: str):

@@ -14,6 +14,7 @@ from pathlib import Path
 from tcat2m_jax.cli import checks
 from tcat2m_jax.cli.checks import CLIError
 from tcat2m_jax.cli.options import (
+    add_config_flag,
     add_set_flag,
     apply_sets,
     bounded_int,
@@ -186,8 +187,7 @@ def add_train(sub) -> None:
         ("train-length", cmd_train_length, "train the length estimator"),
     ):
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("--config", default="tiny",
-                       help="preset name (tiny, humanml3d, kit) or path to a config .py")
+        add_config_flag(p)
         p.add_argument("--data", type=Path, required=True, help="dataset directory")
         p.add_argument("--workdir", type=Path, required=True,
                        help="run directory (checkpoints, logs); training resumes from it")
@@ -199,7 +199,7 @@ def add_train(sub) -> None:
                             "Cloud TPU / SLURM)")
         p.add_argument("--coordinator", default=None, help="host:port of process 0")
         p.add_argument("--coordinator-timeout", type=bounded_int("--coordinator-timeout", 1,
-                                                                  86400),
+                                                                 86400),
                        default=300, help="seconds to wait for the coordinator and the other "
                                          "processes (300)")
         p.add_argument("--num-processes", type=positive_int("--num-processes"), default=None,
@@ -218,8 +218,7 @@ def add_train_evaluator(sub) -> None:
     """`tcat2m train-evaluator`."""
     p = sub.add_parser("train-evaluator", help="train a text-motion evaluator on a dataset "
                                                "(for `tcat2m eval --evaluator-run`)")
-    p.add_argument("--config", default="tiny",
-                   help="preset name (tiny, humanml3d, kit) or path to a config .py")
+    add_config_flag(p)
     p.add_argument("--data", type=Path, required=True, help="dataset directory")
     p.add_argument("--workdir", type=Path, required=True,
                    help="run directory: the evaluator lands in WORKDIR/evaluator/final")
