@@ -51,7 +51,7 @@ def test_steps_must_be_positive(capsys):
 
 
 # ---------------------------------------------------------------------------------------------
-# arguments checked before anything heavy is loaded (cli_checks.py), one line per failure
+# arguments checked before anything heavy is loaded (cli/checks.py), one line per failure
 
 
 def _files(tmp_path):
@@ -182,7 +182,7 @@ def test_locked_workdir_and_unwritable_outputs_are_one_line(tmp_path, capsys, mo
     def full_disk(args):
         raise OSError(28, "No space left on device", str(tmp_path / "x.npy"))
 
-    monkeypatch.setattr(cli, "cmd_data_synth", full_disk)
+    monkeypatch.setattr(cli.data, "cmd_data_synth", full_disk)
     assert cli.main(["data", "synth", "--out", str(tmp_path)]) == 1
     err = capsys.readouterr().err  # the file, the free space of its folder, the system's words
     assert err.startswith(f"tcat2m: error: {tmp_path}/x.npy: the disk is full (") and \
@@ -193,7 +193,7 @@ def test_unexpected_errors_keep_their_traceback(tmp_path, monkeypatch):
     def bug(args):
         raise KeyError("a bug")
 
-    monkeypatch.setattr(cli, "cmd_data_synth", bug)
+    monkeypatch.setattr(cli.data, "cmd_data_synth", bug)
     with pytest.raises(KeyError, match="a bug"):
         cli.main(["data", "synth", "--out", str(tmp_path)])
 
@@ -306,7 +306,7 @@ def test_set_overrides_reach_every_training_stage(tmp_path, capsys, monkeypatch,
 ])
 def test_bad_set_values_are_one_line_errors(bare_run, tmp_path, capsys, monkeypatch, argv,
                                             message):
-    from tcat2m_jax import demo
+    from tcat2m_jax.cli import demo
 
     monkeypatch.setattr(demo, "run_demo", lambda *a, **k: pytest.fail("demo ran"))
     _files(tmp_path)

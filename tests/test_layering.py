@@ -42,7 +42,7 @@ FLOORS = {
     "store": 5.0, "official": 5.1, "eval": 5.2, "train": 5.3,
     "pipeline": 6,
     # "": the package's __init__
-    "": 7, "demo": 7, "cli_checks": 7, "serve": 7,
+    "": 7, "serve": 7,
     "cli": 8,
 }
 NO_FLAX = ("config", "runtime", "formats", "motion", "kernels", "ops", "export")
