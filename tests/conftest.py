@@ -89,6 +89,21 @@ def tiny_run(tmp_path_factory):
 
 
 @pytest.fixture
+def unchecked_shapes():
+    """jaxtyping's run-time checks (pyproject.toml `addopts`) off for one test: for the tests of
+    a function's own argument errors, the ValueError naming the argument that a caller meets
+    outside pytest, which the checker's TypeCheckError would otherwise pre-empt."""
+    import jaxtyping
+
+    before = jaxtyping.config.jaxtyping_disable
+    jaxtyping.config.update("jaxtyping_disable", True)
+    try:
+        yield
+    finally:
+        jaxtyping.config.update("jaxtyping_disable", before)
+
+
+@pytest.fixture
 def bare_run(tmp_path, monkeypatch):
     """A run directory with only its config.json; loading its models fails the test, so a CLI
     case that uses it must be refused before the pipeline is loaded."""

@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float, Int
+from jaxtyping import Array, Int, Real
 
 from tcat2m_jax.kernels import cpu_kernels
 
 __all__ = ["argmax_last"]
 
 
-def argmax_last(x: Float[Array, "*B K"]) -> Int[Array, "*B"]:
+def argmax_last(x: Real[Array, "*B K"]) -> Int[Array, "*B"]:
     """Index of the first maximum of `x` along its last axis (int32)."""
     if x.ndim < 1 or x.shape[-1] < 1:
         raise ValueError(f"argmax_last: expected [..., K] with K >= 1, got shape {x.shape}")

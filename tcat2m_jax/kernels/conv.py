@@ -42,7 +42,7 @@ from functools import partial
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from tcat2m_jax.kernels import cpu_kernels
 from tcat2m_jax.kernels.linear import linear
@@ -137,8 +137,8 @@ def _blocked_bwd(stride, padding, res, g):
 _conv_blocked.defvjp(_blocked_fwd, _blocked_bwd)
 
 
-def conv1d(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
-           bias: Float[Array, " O"] | None = None, *, stride: int = 1,
+def conv1d(x: Float[ArrayLike, "B T I"], kernel: Float[ArrayLike, "K I O"],
+           bias: Float[ArrayLike, " O"] | None = None, *, stride: int = 1,
            padding: tuple[int, int] = (0, 0), dilation: int = 1) -> Float[Array, "B To O"]:
     """`torch.nn.Conv1d` semantics on [B, T, C] (cross-correlation, zero padding)."""
     if x.ndim != 3 or kernel.ndim != 3 or x.shape[-1] != kernel.shape[1]:

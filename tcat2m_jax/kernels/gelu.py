@@ -17,7 +17,7 @@ import math
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from tcat2m_jax.kernels import cpu_kernels
 
@@ -31,7 +31,7 @@ def _cdf(x):
     return 0.5 * (1.0 + jax.lax.erf(x * jnp.asarray(_SQRT_HALF, x.dtype)))
 
 
-def gelu(x: Float[Array, "*S"]) -> Float[Array, "*S"]:
+def gelu(x: Float[ArrayLike, "*S"]) -> Float[Array, "*S"]:
     """x * Phi(x), Phi the standard normal CDF."""
     if cpu_kernels():
         return _cpu_gelu(x)

@@ -19,7 +19,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from tcat2m_jax.kernels import cpu_kernels
 
@@ -62,7 +62,8 @@ def _bwd(eps, res, dy):
 _layer_norm.defvjp(_fwd, _bwd)
 
 
-def layer_norm(x: Float[Array, "*B D"], scale: Float[Array, " D"], bias: Float[Array, " D"], *,
+def layer_norm(x: Float[ArrayLike, "*B D"], scale: Float[ArrayLike, " D"],
+               bias: Float[ArrayLike, " D"], *,
                eps: float) -> Float[Array, "*B D"]:
     """LayerNorm of `x` over its last axis with an affine `scale` and `bias` of shape [D]."""
     if x.ndim < 1 or scale.shape != (x.shape[-1],) or bias.shape != (x.shape[-1],):

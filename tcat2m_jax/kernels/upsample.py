@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from tcat2m_jax.kernels import cpu_kernels
 from tcat2m_jax.kernels.conv import conv1d
@@ -44,8 +44,8 @@ def _phase_kernel(kernel: jax.Array, phase: int, factor: int, padding: int
     return jnp.stack(taps), (-lo, hi)
 
 
-def upsample_conv(x: Float[Array, "B T I"], kernel: Float[Array, "K I O"],
-                  bias: Float[Array, " O"] | None, *, factor: int, padding: int
+def upsample_conv(x: Float[ArrayLike, "B T I"], kernel: Float[ArrayLike, "K I O"],
+                  bias: Float[ArrayLike, " O"] | None, *, factor: int, padding: int
                   ) -> Float[Array, "B sT O"]:
     """`conv(repeat(x, factor, axis=1), kernel, padding) + bias` for a length-preserving conv."""
     if x.ndim != 3 or kernel.ndim != 3 or x.shape[-1] != kernel.shape[1]:

@@ -27,6 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, ArrayLike, Float
 
 __all__ = ["BodyModel", "body_forward", "fit_betas", "load_body_model", "rest_joints",
            "rodrigues"]
@@ -98,8 +99,9 @@ def load_body_model(path) -> BodyModel:
                      as32(arrays["J_regressor"]), as32(arrays["weights"]), faces, tuple(parents))
 
 
-def rodrigues(aa: jax.Array) -> jax.Array:
-    """Axis-angle `[..., 3]` -> rotation matrices `[..., 3, 3]` (smooth at 0)."""
+def rodrigues(aa: Float[ArrayLike, "*B 3"]) -> Float[Array, "*B 3 3"]:
+    """Axis-angle `[..., 3]` -> rotation matrices `[..., 3, 3]` (smooth at 0). Takes numpy
+    arrays too (the poses of a clip read from disk)."""
     theta2 = jnp.sum(aa * aa, axis=-1, keepdims=True)[..., None]  # [..., 1, 1]
     theta = jnp.sqrt(theta2 + 1e-16)
     zero = jnp.zeros_like(aa[..., 0])

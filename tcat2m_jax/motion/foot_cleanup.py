@@ -92,7 +92,7 @@ def _pinned_shift(pos: np.ndarray, on: np.ndarray, *, min_frames: int, max_trave
     return shift, known
 
 
-def _ease(a: np.ndarray, b: np.ndarray, n: int) -> np.ndarray:
+def _ease(a: np.ndarray, b: np.ndarray, n: int | np.integer) -> np.ndarray:
     """`n` values `[n, 3]` easing from `a [3]` to `b [3]` (smoothstep), both ends excluded."""
     x = np.arange(1, n + 1) / (n + 1)
     x = (x * x * (3 - 2 * x))[:, None]

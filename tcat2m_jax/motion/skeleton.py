@@ -47,7 +47,9 @@ class Skeleton:
     joints_num: int
     fps: float
     kinematic_chains: tuple[tuple[int, ...], ...]
-    raw_offsets: tuple[tuple[float, float, float], ...]
+    # int | float: the unit directions are written as integers (0, 1, -1); beartype, which checks
+    # these fields under pytest, does not count an int as a float.
+    raw_offsets: tuple[tuple[int | float, int | float, int | float], ...]
     fid_l: tuple[int, int]
     fid_r: tuple[int, int]
     face_joints: tuple[int, int, int, int]

@@ -10,10 +10,10 @@ on the root-relative joint positions `[..., 4 : 4 + 3 (J - 1)]` ("loss_vel" weig
 from __future__ import annotations
 
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 
-def smooth_l1(pred: Float[Array, "*shape"], target: Float[Array, "*shape"], *,
+def smooth_l1(pred: Float[ArrayLike, "*shape"], target: Float[ArrayLike, "*shape"], *,
               beta: float = 1.0) -> Float[Array, "*shape"]:
     """Elementwise (unreduced) smooth-L1 / Huber-like loss of `torch.nn.SmoothL1Loss(beta)`:
     `0.5 d^2 / beta` for |d| < beta, else `|d| - 0.5 beta`."""

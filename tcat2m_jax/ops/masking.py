@@ -20,19 +20,21 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 __all__ = ["TrainingMask", "cosine_schedule", "lengths_to_mask", "lowest_k_mask",
            "training_mask", "num_masked"]
 
 
-def cosine_schedule(t: Float[Array, "*S"]) -> Float[Array, "*S"]:
+def cosine_schedule(t: Float[ArrayLike, "*S"]) -> Float[Array, "*S"]:
     """gamma(t) = cos(pi t / 2): 1 at t=0 (all masked), 0 at t=1."""
     return jnp.cos(jnp.pi * jnp.asarray(t, jnp.float32) / 2)
 
 
-def num_masked(gamma: Float[Array, "*S"], lengths: Int[Array, "*S"]) -> Int[Array, "*S"]:
-    """round(gamma * length), at least one where length > 0 (torch.round: half to even)."""
+def num_masked(gamma: Float[Array, "*#S"], lengths: Int[Array, "*S"]) -> Int[Array, "*S"]:
+    """round(gamma * length), at least one where length > 0 (torch.round: half to even).
+
+    `gamma` broadcasts against `lengths` (`decode_schedule` passes [S, 1] with [S, B])."""
     n = jnp.round(gamma * lengths.astype(jnp.float32)).astype(jnp.int32)
     return jnp.where(lengths > 0, jnp.maximum(n, 1), 0)
 

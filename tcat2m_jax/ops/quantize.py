@@ -33,7 +33,7 @@ from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, ArrayLike, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, Real
 
 from tcat2m_jax.kernels.argmax import argmax_last
 from tcat2m_jax.kernels.random import gumbel
@@ -238,9 +238,11 @@ def layer_vectors(codes: Int[Array, "*batch Qc"], codebooks: Float[Array, "Q K D
     return jnp.stack(out)
 
 
-def sample_num_active(key: jax.Array, num_quantizers: int, prob: float) -> Int[Array, ""]:
+def sample_num_active(key: jax.Array, num_quantizers: int,
+                      prob: float | Real[ArrayLike, ""]) -> Int[Array, ""]:
     """Quantization dropout: with probability `prob` keep only the first r+1 layers,
-    r ~ U{0..Q-1}; otherwise all Q. Returns the number of active layers (int32 scalar)."""
+    r ~ U{0..Q-1}; otherwise all Q. Returns the number of active layers (int32 scalar).
+    `prob` may be a traced scalar (a jitted caller's argument)."""
     k_drop, k_r = jax.random.split(key)
     r = jax.random.randint(k_r, (), 0, num_quantizers)
     return jnp.where(jax.random.uniform(k_drop) < prob, r + 1, num_quantizers).astype(jnp.int32)

@@ -36,11 +36,15 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, Real
 
 from tcat2m_jax.kernels.argmax import argmax_last
 from tcat2m_jax.kernels.random import gumbel as gumbel_noise
 from tcat2m_jax.ops.masking import cosine_schedule, lengths_to_mask, lowest_k_mask, num_masked
+
+# Guidance scale and temperature: a Python number, or a scalar array (traced when a jitted
+# caller passes them as arguments; `_unguided` and the checks below tell the two apart).
+Scale = float | Real[ArrayLike, ""]
 
 __all__ = ["top_k_filter", "sample_logits", "classifier_free_guidance", "masked_decode",
            "masked_inpaint", "residual_decode", "decode_schedule"]
@@ -65,7 +69,7 @@ def top_k_filter(logits: Float[Array, "*B K"], ratio: float) -> Float[Array, "*B
     return jnp.put_along_axis(filtered, index, values, axis=-1, inplace=False)
 
 
-def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: float = 1.0,
+def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: Scale = 1.0,
                   gumbel: bool = True) -> Int[Array, "*B"]:
     """Draw ids from softmax(logits / temperature); temperature 0 gives the argmax.
 
@@ -130,7 +134,7 @@ def _check_common(steps, temperature, topk_ratio):
 
 def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B N"],
                    fixed: Bool[Array, "B N"], lengths: Int[Array, " B"], *, steps: int = 10,
-                   cond_scale: float = 4.0, temperature: float = 1.0, topk_ratio: float = 0.9,
+                   cond_scale: Scale = 4.0, temperature: Scale = 1.0, topk_ratio: float = 0.9,
                    gumbel: bool = False, num_codes: int | None = None,
                    mask_id: int | None = None, pad_id: int | None = None,
                    identical_first_step: bool = False) -> Int[Array, "B N"]:
@@ -193,8 +197,8 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
 
 
 def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, " B"], *,
-                  seq_len: int, steps: int = 10, cond_scale: float = 4.0,
-                  temperature: float = 1.0, topk_ratio: float = 0.9, gumbel: bool = False,
+                  seq_len: int, steps: int = 10, cond_scale: Scale = 4.0,
+                  temperature: Scale = 1.0, topk_ratio: float = 0.9, gumbel: bool = False,
                   num_codes: int | None = None, mask_id: int | None = None,
                   pad_id: int | None = None, equal_lengths: bool = False) -> Int[Array, "B N"]:
     """Generate base-layer codes [B, N=seq_len] from all-masked sequences of `lengths` tokens.
@@ -223,7 +227,7 @@ def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, "
 
 def residual_decode(key: jax.Array, logits_fn: ResidualLogitsFn, base_codes: Int[Array, "B N"],
                     lengths: Int[Array, " B"], *, num_quantizers: int, num_codes: int,
-                    cond_scale: float = 5.0, temperature: float = 1.0,
+                    cond_scale: Scale = 5.0, temperature: Scale = 1.0,
                     topk_ratio: float = 0.9, pad_id: int | None = None) -> Int[Array, "B N Q"]:
     """Residual layers 1..Q-1, one guided pass each (top-k filter, Gumbel-max sampling).
 

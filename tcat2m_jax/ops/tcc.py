@@ -58,7 +58,7 @@ from typing import Literal, NamedTuple, get_args
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Bool, Float, Int, PRNGKeyArray
+from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
 from tcat2m_jax.ops.tcc_terms import step_terms
 from tcat2m_jax.tcc_params import Similarity, TCCLoss, check_similarity, loss_params
@@ -181,10 +181,13 @@ def _masked_softmax(logits: Float[Array, "R M"], mask: Bool[Array, " M"] | None
 
 # ----------------------------------------------------------------------------- one cycle
 
-def _direct_logits(seqs: Sequence[Float[Array, "N D"]], masks: Sequence[Bool[Array, " N"]],
+def _direct_logits(seqs: Sequence[Float[Array, "_ D"]], masks: Sequence[Bool[Array, " _"] | None],
                    starts: Int[Array, " R"], *, similarity: Similarity, temperature: float
-                   ) -> Float[Array, "R N"]:
-    """Cycle-back logits forming every soft neighbour (official formulation)."""
+                   ) -> Float[Array, "R _"]:
+    """Cycle-back logits forming every soft neighbour (official formulation).
+
+    The sequences of a cycle may differ in length (unpadded ones), hence `_` for their steps
+    (the logits are over seqs[0]'s); masks are None without padding."""
     query = seqs[0][starts]
     hops = list(range(1, len(seqs))) + [0]
     for h, b in enumerate(hops):
@@ -195,11 +198,13 @@ def _direct_logits(seqs: Sequence[Float[Array, "N D"]], masks: Sequence[Bool[Arr
     raise AssertionError("unreachable")
 
 
-def _gram_logits(cross: Sequence[Float[Array, "N N"]], selfg: Sequence[Float[Array, "N N"] | None],
-                 sq: Sequence[Float[Array, " N"]], masks: Sequence[Bool[Array, " N"]],
+def _gram_logits(cross: Sequence[Float[Array, "_ _"]], selfg: Sequence[Float[Array, "_ _"] | None],
+                 sq: Sequence[Float[Array, " _"]], masks: Sequence[Bool[Array, " _"] | None],
                  starts: Int[Array, " R"], *, similarity: Similarity, temperature: float,
-                 dim: int) -> Float[Array, "R N"]:
+                 dim: int) -> Float[Array, "R _"]:
     """Cycle-back logits from Gram blocks only; soft neighbours stay weights over steps.
+
+    `_`: the sequences of a cycle may differ in length; masks are None without padding.
 
     For a cycle through sequences c_0, ..., c_{L-1} (L = len(cross)): cross[h] =
     X_{c_h} X_{c_{h+1 mod L}}^T, selfg[h] = X_{c_h} X_{c_h}^T (used for h >= 1 and l2 only),
@@ -375,7 +380,7 @@ def _batch(embs, cycles, mask, starts, chunk_size, time_axis, params: TCCLoss):
 
 def alignment_loss(
     embs: Float[Array, "B N D"],
-    cycles: Int[Array, "P L"],
+    cycles: Int[ArrayLike, "P L"],
     params: TCCLoss | None = None,
     *,
     mask: Bool[Array, "B N"] | None = None,

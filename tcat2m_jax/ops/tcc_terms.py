@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from tcat2m_jax.tcc_params import LossType
 
@@ -31,7 +31,7 @@ def huber(x: Float[Array, "*s"], delta: float) -> Float[Array, "*s"]:
 
 
 def step_terms(
-    logits: Float[Array, "R N"],
+    logits: Float[ArrayLike, "R N"],
     starts: Int[Array, " R"],
     mask: Bool[Array, " N"] | None,
     *,

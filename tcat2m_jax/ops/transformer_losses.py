@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 __all__ = ["masked_cross_entropy", "condition_drop", "residual_layer"]
 
 
-def masked_cross_entropy(logits: Float[Array, "B N K"], labels: Int[Array, "B N"],
+def masked_cross_entropy(logits: Float[ArrayLike, "B N K"], labels: Int[Array, "B N"],
                          weights: Bool[Array, "B N"], *, label_smoothing: float = 0.0
                          ) -> tuple[Float[Array, ""], Float[Array, ""]]:
     """Mean cross-entropy and top-1 accuracy over the positions where `weights` holds.

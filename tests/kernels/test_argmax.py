@@ -32,9 +32,13 @@ def test_ties_infinities_and_nans_follow_jnp_argmax():
     np.testing.assert_array_equal(argmax_last(x), [1, 0, 1, 1, 0, 0])
 
 
-def test_integer_input_and_bad_shape():
+def test_integer_input():
     x = jnp.asarray([[3, 9, 9], [1, 0, -2]], jnp.int32)
     np.testing.assert_array_equal(argmax_last(x), [1, 0])
+
+
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
+def test_bad_shape():
     with pytest.raises(ValueError, match="expected \\[..., K\\]"):
         argmax_last(jnp.zeros(()))
     with pytest.raises(ValueError, match="K >= 1"):

@@ -122,6 +122,7 @@ def test_one_by_one_conv_is_a_dense_map_in_values_gradients_and_compiled_form():
     assert " dot(" in hlo or "dot_general" in hlo or "ynn" in hlo
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_arguments_raise():
     x = jnp.zeros((2, 8, 5))
     with pytest.raises(ValueError, match=r"x \[B, T, I\] and kernel \[K, I, O\]"):

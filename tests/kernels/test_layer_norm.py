@@ -78,6 +78,7 @@ def test_module_falls_back_outside_the_plain_case():
         assert m(x).shape == (2, 8)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_shapes_raise():
     with pytest.raises(ValueError, match="expected x \\[..., D\\] with scale and bias \\[D\\]"):
         layer_norm(jnp.zeros((2, 4)), jnp.ones(3), jnp.zeros(4), eps=1e-5)

@@ -85,6 +85,7 @@ def test_row_contract(p, q):
     assert ("optimization_barrier" in text) == (p > q)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_row_contract_rejects_different_rows():
     with pytest.raises(ValueError, match="same rows"):
         row_contract(jnp.ones((3, 2)), jnp.ones((4, 2)))

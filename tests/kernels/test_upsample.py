@@ -64,6 +64,7 @@ def test_float32_matches_at_rounding_level():
     ((2, 7, 5), (4, 5, 4), 2, 1, "kernel size 2 \\* padding"),
     ((2, 7, 5), (3, 5, 4), 0, 1, "factor >= 1"),
 ])
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_shapes_raise(x_shape, k_shape, factor, padding, match):
     with pytest.raises(ValueError, match=match):
         upsample_conv(jnp.zeros(x_shape), jnp.zeros(k_shape), None, factor=factor,

@@ -171,6 +171,7 @@ def test_kit_round_trip_and_mirror():
     np.testing.assert_array_equal(mirrored[:, s["contacts"]], swapped)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_input_messages():
     with pytest.raises(ValueError, match=r"joints: expected shape \[T>=2, 22, 3\].*\(5, 21, 3\)"):
         extract_features(np.zeros((5, 21, 3), np.float32))

@@ -131,6 +131,7 @@ def test_mirror_joints():
     np.testing.assert_allclose(fm, f * np.asarray([-1.0, 1.0, 1.0], np.float32)[None], atol=1e-6)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_errors():
     with pytest.raises(ValueError, match=r"joints: expected shape \[\.\.\., 22, 3\]"):
         mirror_joints(np.zeros((4, 21, 3)), HUMANML3D)

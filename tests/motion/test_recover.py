@@ -83,6 +83,7 @@ def test_feature_slices_partition_the_features():
     assert s["contacts"] == slice(259, 263)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_input_messages():
     with pytest.raises(ValueError, match=r"features: expected shape \[\.\.\., T, 263\]"):
         recover_from_ric(np.zeros((5, 251), np.float32), 22)

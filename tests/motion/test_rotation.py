@@ -129,6 +129,7 @@ def test_gradients_float64():
         check_grads(jax.jit(quaternion_to_matrix), (q,), order=1, modes=["rev"])
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_shapes_raise_clear_errors():
     with pytest.raises(ValueError, match=r"q: expected shape \[\.\.\., 4\], got \(5, 3\)"):
         qmul(np.zeros((5, 3)), np.zeros((5, 4)))

@@ -58,6 +58,7 @@ def test_mask_ignores_padded_frames():
     np.testing.assert_allclose(a["recon"], per[np.asarray(mask)].mean(), rtol=1e-5)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_input_messages():
     with pytest.raises(ValueError, match="pred/target: expected equal shapes"):
         smooth_l1(jnp.zeros((2, 3)), jnp.zeros((3, 2)))

@@ -84,6 +84,7 @@ def test_training_mask_is_deterministic_in_key_and_full_lengths():
     np.testing.assert_array_equal(lengths_to_mask(lengths, 6), np.ones((2, 6), bool))
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_training_mask_bad_input():
     with pytest.raises(ValueError, match="codes: expected \\[B, N\\]"):
         training_mask(jax.random.key(0), jnp.zeros((4,), jnp.int32), jnp.array([4]), num_codes=3)

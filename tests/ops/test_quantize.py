@@ -216,6 +216,7 @@ def test_ema_random_reset_and_dropped_layers_keep_state():
     assert all(len(m) == 1 for m in match) and len({int(m[0]) for m in match}) == 8
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_input_messages():
     with pytest.raises(ValueError, match=r"codebooks: expected \[Q, K, D\]"):
         vq.residual_quantize(jnp.zeros((2, 4)), jnp.zeros((4, 4)))

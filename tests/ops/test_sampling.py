@@ -204,6 +204,7 @@ def test_residual_decode_layers_see_history_only():
     assert np.all(out[~valid] == K)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_arguments():
     with pytest.raises(ValueError, match="steps"):
         masked_decode(jax.random.key(0), prefer(1), jnp.array([3]), seq_len=4, steps=0)

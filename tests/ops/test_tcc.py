@@ -288,6 +288,7 @@ def test_second_call_does_not_recompile():
 
 # ----------------------------------------------------------------------------- errors
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_input_errors():
     embs = _x((3, 4, 5))
     cycles = tcc.all_ordered_pairs(3)

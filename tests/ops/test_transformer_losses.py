@@ -58,6 +58,7 @@ def test_condition_drop_and_residual_layer():
     assert np.all(np.abs(np.bincount(q, minlength=6)[1:] / 6000 - 0.2) < 0.03)
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
 def test_bad_inputs():
     logits, labels, weights = _case()
     with pytest.raises(ValueError, match="labels \\[B, N\\]"):
