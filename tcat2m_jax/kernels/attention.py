@@ -32,6 +32,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
 
 from tcat2m_jax.kernels import cpu_kernels
 from tcat2m_jax.kernels.linear import linear
@@ -57,8 +58,8 @@ class AffineMemory(NamedTuple):
         return self.inputs.ndim
 
 
-def project_memory(inputs: jax.Array, kernel: jax.Array,
-                   bias: jax.Array | None) -> jax.Array | AffineMemory:
+def project_memory(inputs: Float[ArrayLike, "B S C"], kernel: Float[ArrayLike, "C D"],
+                   bias: Float[ArrayLike, " D"] | None) -> Float[Array, "B S D"] | AffineMemory:
     """The memory inputs [B, S, C] @ kernel [C, D] + bias [D]: formed as [B, S, D] (plain
     kernels) or kept as an `AffineMemory` of the three (cpu)."""
     if cpu_kernels():
@@ -74,11 +75,11 @@ def fold_affine(memory: AffineMemory, w: jax.Array, b: jax.Array | None) -> Weig
     return folded, (pre_bias if b is None else b + pre_bias)
 
 
-def attend_narrow_memory(query: jax.Array, memory: AffineMemory, q: Weights, k: Weights,
-                         v: Weights, out: Weights, *, num_heads: int,
+def attend_narrow_memory(query: Float[Array, "B T D"], memory: AffineMemory, q: Weights,
+                         k: Weights, v: Weights, out: Weights, *, num_heads: int,
                          softmax: Callable[[jax.Array], jax.Array],
                          dropout: Callable[[jax.Array], jax.Array]
-                         ) -> tuple[jax.Array, jax.Array]:
+                         ) -> tuple[Float[Array, "B T D"], Float[Array, "B T H S"]]:
     """Multi-head attention of query [B, T, D] to a memory with C < D / H input dims.
 
     `q`, `k`, `v`, `out`: the (kernel [D, D], bias [D] | None) of the query, key, value and

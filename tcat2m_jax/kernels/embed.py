@@ -13,8 +13,8 @@ gradients (up to float rounding), with V instead of the number of ids rows throu
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from tcat2m_jax.kernels import cpu_kernels
 from tcat2m_jax.kernels.linear import linear
@@ -22,8 +22,9 @@ from tcat2m_jax.kernels.linear import linear
 __all__ = ["embed_project"]
 
 
-def embed_project(table: jax.Array, ids: jax.Array, kernel: jax.Array,
-                  bias: jax.Array | None) -> jax.Array:
+def embed_project(table: Float[ArrayLike, "V E"], ids: Int[ArrayLike, "*N"],
+                  kernel: Float[ArrayLike, "E D"], bias: Float[ArrayLike, " D"] | None
+                  ) -> Float[Array, "*N D"]:
     """`take(table, ids, axis=0) @ kernel + bias`: ids [...] in [0, V) -> [..., D]."""
     if cpu_kernels():
         return jnp.take(linear(table, kernel, bias), ids, axis=0)

@@ -24,7 +24,8 @@ Measured effect: docs/performance.md (What made the difference; Per kernel).
 from __future__ import annotations
 
 import jax
-from jaxtyping import Array, Float
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
 
 from tcat2m_jax.kernels import cpu_kernels
 
@@ -33,7 +34,8 @@ __all__ = ["linear", "linear_t", "row_contract"]
 _ROWS = (((0,), (0,)), ((), ()))  # contract the leading axis of both operands
 
 
-def row_contract(a: Float[Array, "N P"], b: Float[Array, "N Q"]) -> Float[Array, "P Q"]:
+def row_contract(a: Float[ArrayLike, "N P"], b: Float[ArrayLike, "N Q"]
+                 ) -> Float[Array, "P Q"]:
     """a^T b, computed as (b^T a)^T when P > Q (see the module docstring)."""
     if a.shape[0] != b.shape[0]:
         raise ValueError(f"row_contract: expected operands with the same rows, got shapes "
@@ -53,9 +55,10 @@ def _bias_grad(dy2, bias):
     return None if bias is None else dy2.sum(axis=0).astype(bias.dtype)
 
 
-def linear(x: Float[Array, "*B I"], kernel: Float[Array, "I O"],
-           bias: Float[Array, " O"] | None) -> Float[Array, "*B O"]:
-    """x @ kernel + bias (`nnx.Linear` layout: kernel [in, out])."""
+def linear(x: Float[ArrayLike, "*B I"], kernel: Float[ArrayLike, "I O"],
+           bias: Float[ArrayLike, " O"] | None) -> Float[Array | np.ndarray, "*B O"]:
+    """x @ kernel + bias (`nnx.Linear` layout: kernel [in, out]). The plain form of numpy
+    operands is a numpy array (`check_grads` passes them)."""
     if cpu_kernels():
         return _cpu_linear(x, kernel, bias)
     return _add_bias(x @ kernel, bias)
@@ -79,9 +82,9 @@ def _linear_bwd(res, dy):
 _cpu_linear.defvjp(_linear_fwd, _linear_bwd)
 
 
-def linear_t(x: Float[Array, "*B I"], weight: Float[Array, "O I"],
-             bias: Float[Array, " O"] | None) -> Float[Array, "*B O"]:
-    """x @ weight.T + bias (torch layout: weight [out, in])."""
+def linear_t(x: Float[ArrayLike, "*B I"], weight: Float[ArrayLike, "O I"],
+             bias: Float[ArrayLike, " O"] | None) -> Float[Array | np.ndarray, "*B O"]:
+    """x @ weight.T + bias (torch layout: weight [out, in]); numpy operands as in `linear`."""
     if cpu_kernels():
         return _cpu_linear_t(x, weight, bias)
     return _add_bias(x @ weight.T, bias)

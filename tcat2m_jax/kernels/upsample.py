@@ -32,7 +32,7 @@ from tcat2m_jax.kernels.conv import conv1d
 __all__ = ["upsample_conv"]
 
 
-def _phase_kernel(kernel: jax.Array, phase: int, factor: int, padding: int
+def _phase_kernel(kernel: ArrayLike, phase: int, factor: int, padding: int
                   ) -> tuple[jax.Array, tuple[int, int]]:
     """The kernel over input-frame offsets for output phase `phase`, and its (left, right) pad."""
     offsets = [(phase - padding + j) // factor for j in range(kernel.shape[0])]

@@ -87,9 +87,10 @@ def sample_logits(key: jax.Array, logits: Float[Array, "*B K"], *, temperature: 
     return jax.random.categorical(key, scaled, axis=-1)
 
 
-def classifier_free_guidance(cond: Float[Array, "*S"], uncond: Float[Array, "*S"],
-                             scale: float) -> Float[Array, "*S"]:
-    """uncond + scale * (cond - uncond); scale 1 gives cond."""
+def classifier_free_guidance(cond: Float[Array, "*S"], uncond: Float[Array, "*#S"],
+                             scale: Scale) -> Float[Array, "*S"]:
+    """uncond + scale * (cond - uncond); scale 1 gives cond. `uncond` broadcasts (one shared
+    unconditioned row for a batch of equal lengths)."""
     return uncond + scale * (cond - uncond)
 
 

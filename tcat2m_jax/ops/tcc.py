@@ -58,6 +58,7 @@ from typing import Literal, NamedTuple, get_args
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
 from jaxtyping import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 
 from tcat2m_jax.ops.tcc_terms import step_terms
@@ -388,7 +389,7 @@ def alignment_loss(
     time_axis: Literal[1, 2] = 1,
     method: Method = "auto",
     chunk_size: int | None = None,
-    label_dtype: jnp.dtype | None = None,
+    label_dtype: DTypeLike | None = None,
     **changes,
 ) -> Float[Array, ""]:
     """Mean TCC loss of P cycles over a batch; cycle p visits sequences ``cycles[p, 0..L-1]``.

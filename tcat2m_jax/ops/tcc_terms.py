@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+from jax.typing import DTypeLike
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from tcat2m_jax.tcc_params import LossType
@@ -41,7 +42,7 @@ def step_terms(
     huber_delta: float,
     normalize_indices: bool,
     variance_eps: float = VAR_EPS,
-    label_dtype: jnp.dtype | None = None,
+    label_dtype: DTypeLike | None = None,
 ) -> Float[Array, " R"]:
     """Loss of each start step `starts[r]` from its cycle-back logits over the start sequence.
 

@@ -234,8 +234,12 @@ def test_time_axis_switch():
     np.testing.assert_allclose(official, official_ref, rtol=1e-6)
     assert abs(float(paper) - float(official)) > 1e-4
     assert tcc.steps_major(z, time_axis=2).shape == (3, 7, 5)
+
+
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
+def test_a_bad_time_axis_is_refused():
     with pytest.raises(ValueError, match="time_axis"):
-        tcc.steps_major(z, time_axis=0)
+        tcc.steps_major(jnp.zeros((3, 5, 7)), time_axis=0)
 
 
 # ----------------------------------------------------------------------------- stochastic
@@ -348,6 +352,11 @@ def test_one_parameter_object_for_both_losses_and_the_config():
     assert float(out["cycle"]) == float(out["cycle_spelled"])
     with pytest.raises(ValueError, match=r"TCC loss: unknown parameters \['temprature'\]"):
         tcc.alignment_loss(embs, cycles, temprature=0.2)
+
+
+@pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors
+def test_params_of_the_wrong_type_are_refused():
+    embs = _x((3, 4, 5), seed=3)
     with pytest.raises(ValueError, match="params: expected a TCCLoss, got dict"):
         tcc.cycle_loss(embs[0], embs[1], {"temperature": 0.2})
 
