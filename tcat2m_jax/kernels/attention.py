@@ -75,7 +75,7 @@ def fold_affine(memory: AffineMemory, w: jax.Array, b: jax.Array | None) -> Weig
     return folded, (pre_bias if b is None else b + pre_bias)
 
 
-def attend_narrow_memory(query: Float[Array, "B T D"], memory: AffineMemory, q: Weights,
+def attend_narrow_memory(query: Float[ArrayLike, "B T D"], memory: AffineMemory, q: Weights,
                          k: Weights, v: Weights, out: Weights, *, num_heads: int,
                          softmax: Callable[[jax.Array], jax.Array],
                          dropout: Callable[[jax.Array], jax.Array]
