@@ -39,7 +39,9 @@ from tcat2m_jax.kernels.linear import linear
 
 __all__ = ["AffineMemory", "attend_narrow_memory", "fold_affine", "project_memory"]
 
-Weights = tuple[jax.Array, "jax.Array | None"]  # (kernel [in, out], bias [out] | None)
+# (kernel [in, out], bias [out] | None); numpy arrays too (an imported official checkpoint's
+# weights), and a folded bias is 0.0 when neither map has one.
+Weights = tuple[ArrayLike, ArrayLike | None]
 
 
 class AffineMemory(NamedTuple):
@@ -67,7 +69,8 @@ def project_memory(inputs: Float[ArrayLike, "B S C"], kernel: Float[ArrayLike, "
     return linear(inputs, kernel, bias)
 
 
-def fold_affine(memory: AffineMemory, w: jax.Array, b: jax.Array | None) -> Weights:
+def fold_affine(memory: AffineMemory, w: Float[ArrayLike, "D E"],
+                b: Float[ArrayLike, " E"] | None) -> Weights:
     """The map x -> (x W_pre + b_pre) W + b of the memory's inputs x [.., C] as one (kernel
     [C, E], bias [E]), for w [D, E] and b [E]."""
     pre_bias = memory.bias @ w if memory.bias is not None else 0.0

@@ -199,6 +199,7 @@ def test_rig_names_and_map(tmp_path):
     assert humanml3d_index("tail") is None
 
 
+@pytest.mark.usefixtures("unchecked_shapes")  # the functions' own ValueErrors
 def test_bad_arguments_and_files_give_clear_errors(tmp_path):
     joints = generate_clip(np.random.default_rng(0), "walk").joints[:5]
     with pytest.raises(ValueError, match="rest: expected 'tpose' or 'frame0'"):
