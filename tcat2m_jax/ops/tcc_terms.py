@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jax.typing import DTypeLike
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from tcat2m_jax.config.tcc import LossType
 
@@ -31,7 +32,7 @@ def huber(x: Float[Array, "*s"], delta: float) -> Float[Array, "*s"]:
 
 
 def step_terms(
-    logits: Float[Array, "R N"],
+    logits: Float[ArrayLike, "R N"],
     starts: Int[Array, " R"],
     mask: Bool[Array, " N"] | None,
     *,
@@ -41,7 +42,7 @@ def step_terms(
     huber_delta: float,
     normalize_indices: bool,
     variance_eps: float = VAR_EPS,
-    label_dtype: jnp.dtype | None = None,
+    label_dtype: DTypeLike | None = None,
 ) -> Float[Array, " R"]:
     """Loss of each start step `starts[r]` from its cycle-back logits over the start sequence.
 
