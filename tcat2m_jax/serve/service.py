@@ -3,8 +3,7 @@ JSON documents it answers with. Runs on the model worker's thread only.
 
 Generated and edited motions are kept in memory (the newest `max_stored`), under a random id,
 so that the page can download them (`GET /api/motions/ID/I.FORMAT`) and edit them by reference;
-downloads are built on request with the package's own writers (`export/joints.py`,
-`export/render.py`).
+downloads are built on request with the package's own writers (`export.export_motion`).
 """
 
 from __future__ import annotations
