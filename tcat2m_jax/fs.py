@@ -16,7 +16,7 @@ Outputs are written to a fresh temporary name beside the target (created with O_
 file planted there is ever followed) and renamed over the target: a symlink at the target's
 name is replaced by the new file, never written through, and an interrupted write leaves the
 old file (or none), not half a file. Whether an existing target may be replaced at all is the
-caller's decision (`io/outputs.check_outputs`, `--overwrite`); this module only makes the write
+caller's decision (`export/folder.check_outputs`, `--overwrite`); this module only makes the write
 itself safe. A write that runs out of space (ENOSPC, or numpy's "N requested and M written")
 becomes one `DiskFullError` naming the target file and the free space; its temporary is removed,
 so a full disk leaves no partial file. Folders the program composes inside an output folder are

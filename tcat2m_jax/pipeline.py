@@ -74,7 +74,7 @@ class Motions:
         `formats` (e.g. `"bvh,smpl,mesh,gif,mp4,npy"`, `export/__init__.py`) replaces the
         `render` / `bvh` switches; `body_model` (a path to an SMPL-family `.npz` or a loaded
         `BodyModel`) is needed for "mesh"; `export_options` (`names`, `branches`, `scale`, `up`,
-        `gender`, `clean_feet`, `keep_root`) are those of `io/motion_export.EXPORT_OPTIONS`.
+        `gender`, `clean_feet`, `keep_root`) are those of `export.EXPORT_OPTIONS`.
         FileExistsError before anything is written when one of the files exists, unless
         `overwrite`; each motion's files are written all or nothing."""
         from tcat2m_jax.export import (

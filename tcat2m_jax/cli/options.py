@@ -136,7 +136,7 @@ def generation_sets(args: argparse.Namespace, config) -> dict:
             if getattr(g, f.name) != getattr(config.generation, f.name)}
 
 
-FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")  # io/motion_export.FORMATS
+FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")  # export.FORMATS
 
 
 def export_formats(text: str) -> tuple[str, ...]:
@@ -149,7 +149,7 @@ def export_formats(text: str) -> tuple[str, ...]:
 
 
 def add_export_flags(p: argparse.ArgumentParser, *, formats: bool = True) -> None:
-    """The export options of generate, edit and export (`io/motion_export.EXPORT_OPTIONS`);
+    """The export options of generate, edit and export (`export.EXPORT_OPTIONS`);
     `--export` (the formats) on generate and edit."""
     g = p.add_argument_group("export options" + " (default formats: npy, gif and bvh)" * formats)
     if formats:

@@ -3,11 +3,11 @@
     bvh_joints(path, *, fps=20, scale=None) -> [T, 22, 3] metres, y up, at `fps`
     bvh_folder_to_dataset(src, out, *, fps=20, scale=None, overwrite=False) -> report (dict)
 
-Joints are found by name (`io/bone_names.humanml3d_index`: SMPL names, Mixamo's `mixamorig:*`,
+Joints are found by name (`export/bone_names.humanml3d_index`: SMPL names, Mixamo's `mixamorig:*`,
 Blender Rigify's, CMU's `Hips / LeftUpLeg / ...`); a file lacking one of the 22 joints is
 skipped with its reason. Positions come from the file's forward kinematics
-(`io/bvh.bvh_forward_kinematics`), are resampled linearly to `fps`, and scaled to metres: `scale`
-given, or guessed from the figure's height (a standing body 1-2.5 units tall is metres, 100-250
+(`formats/bvh.bvh_forward_kinematics`), are resampled linearly to `fps`, and scaled to metres:
+`scale` given, or guessed from the figure's height (a standing body 1-2.5 units tall is metres, 100-250
 centimetres, 1000-2500 millimetres; 40-100 inches). The layout:
 
     OUT/new_joint_vecs/ID.npy   features [T-1, 263] (`motion.extract_features`, HumanML3D's steps)

@@ -6,7 +6,7 @@
               names=None) -> Path
 
 The `.glb` (glTF 2.0) holds the shaped rest mesh, a skin over one node per joint (named `names`,
-e.g. SMPL's `pelvis`, `left_hip`, ... of `io/bone_names.body_joint_names`; rest offsets as
+e.g. SMPL's `pelvis`, `left_hip`, ... of `export/bone_names.body_joint_names`; rest offsets as
 node translations, inverse bind matrices `translate(-rest_joint)`), the four largest skinning
 weights per vertex, and one animation: every joint's local rotation per frame and the root
 node's translation (`trans + rest_joints[0]` in SMPL's convention), linear interpolation. A glTF

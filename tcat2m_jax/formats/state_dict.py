@@ -6,7 +6,7 @@
 Supported: `.npz` (name -> array, e.g. exported once with numpy), and torch checkpoints
 (`.pt`/`.pth`/`.tar`/`.ckpt`/`.bin`: `torch.save` zip archives and TorchScript archives), read by
 the restricted, tensors-only reader of `formats/torch_zip.py` (torch is never imported, and a
-pickle naming any other class is refused). The importers in `io/import_*.py` and the text
+pickle naming any other class is refused). The importers in `official/*.py` and the text
 encoders in `nn/text/` map these names onto their parameter trees.
 """
 

@@ -4,7 +4,7 @@ State dicts: `.npz` (name -> array, e.g. exported once with numpy), and torch ch
 (`.pt`/`.pth`/`.tar`/`.ckpt`/`.bin`: `torch.save` zip archives and TorchScript archives), read by
 the restricted, tensors-only reader of `formats/torch_zip.py` (torch is never imported, and a
 pickle naming any other class is refused; `formats/state_dict.py` reads the files). Importers in
-`io/import_*.py` map the official key names onto our parameter trees with `StateDictReader`.
+`official/*.py` map the official key names onto our parameter trees with `StateDictReader`.
 """
 
 from __future__ import annotations
