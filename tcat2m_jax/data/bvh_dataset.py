@@ -7,8 +7,8 @@ Joints are found by name (`export/bone_names.humanml3d_index`: SMPL names, Mixam
 Blender Rigify's, CMU's `Hips / LeftUpLeg / ...`); a file lacking one of the 22 joints is
 skipped with its reason. Positions come from the file's forward kinematics
 (`formats/bvh.bvh_forward_kinematics`), are resampled linearly to `fps`, and scaled to metres:
-`scale` given, or guessed from the figure's height (a standing body 1-2.5 units tall is metres, 100-250
-centimetres, 1000-2500 millimetres; 40-100 inches). The layout:
+`scale` given, or guessed from the figure's height (a standing body 1-2.5 units tall is metres,
+100-250 centimetres, 1000-2500 millimetres; 40-100 inches). The layout:
 
     OUT/new_joint_vecs/ID.npy   features [T-1, 263] (`motion.extract_features`, HumanML3D's steps)
     OUT/new_joints/ID.npy       joints [T-1, 22, 3] recovered from the features
