@@ -210,6 +210,8 @@ def write_report(out: Path) -> dict:
 
 
 def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
+    import gc
+
     import jax
 
     from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
@@ -248,6 +250,12 @@ def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
                       finished_unix=time.time())
         write_json_atomic(path, result)
         shutil.rmtree(work / "vq" / "checkpoints", ignore_errors=True)  # final/ stays
+        # Each cell compiles programs of its own (other sizes, other losses) that no later cell
+        # reuses; a sweep process that kept them all died in its 7th cell of the paper grid with
+        # LLVM "Cannot allocate memory" while 22 GiB were free (most likely the kernel's limit
+        # of memory maps, vm.max_map_count 65530, filled by compiled code). Drop them.
+        jax.clear_caches()
+        gc.collect()
         done_here.append(time.perf_counter() - t0)
         left = sum(not (out / "cells" / f"{c.name}.json").is_file() for c in todo[k:])
         m = result["metrics"]
