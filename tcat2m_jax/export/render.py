@@ -16,8 +16,7 @@ from PIL import Image, ImageDraw
 
 from tcat2m_jax import fs
 from tcat2m_jax.config import check_fps
-from tcat2m_jax.formats.npy import check_magnitude
-from tcat2m_jax.motion.skeleton import get_skeleton
+from tcat2m_jax.export.joints import check_joints
 
 __all__ = ["render_animation", "render_frames", "render_strip"]
 
@@ -27,18 +26,6 @@ _CHAIN_COLOURS = (_RIGHT, _LEFT, _CENTER, _RIGHT, _LEFT)
 _BACKGROUND = (247, 247, 244)
 _GRID = (200, 200, 196)
 _TRAJECTORY = (240, 150, 30)
-
-
-def _check_joints(joints, skeleton) -> tuple[np.ndarray, object]:
-    skel = get_skeleton(skeleton) if isinstance(skeleton, str) else skeleton
-    arr = np.asarray(joints, dtype=np.float64)
-    if arr.ndim != 3 or arr.shape[-1] != 3 or arr.shape[1] != skel.joints_num or len(arr) < 1:
-        raise ValueError(
-            f"joints: expected shape [T, {skel.joints_num}, 3] (T >= 1) for skeleton "
-            f"{skel.name!r}, got {tuple(arr.shape)}"
-        )
-    check_magnitude(arr, None, what="joints")
-    return arr, skel
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -68,7 +55,7 @@ MAX_FRAME_BYTES = 4 * 2**30  # all frames of one animation, held in memory befor
 def render_frames(joints, *, skeleton="humanml3d", size: tuple[int, int] = (480, 480),
                   title: str | None = None) -> np.ndarray:
     """Draw each frame of `joints [T, J, 3]` (y up). Returns uint8 `[T, H, W, 3]`, size = (W, H)."""
-    arr, skel = _check_joints(joints, skeleton)
+    arr, skel = check_joints(joints, skeleton)
     if len(size) != 2 or min(size) < 16 or max(size) > MAX_SIZE:
         raise ValueError(f"size: expected (width, height) in [16, {MAX_SIZE}] pixels, got "
                          f"{size!r}")
