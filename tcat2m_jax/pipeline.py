@@ -175,8 +175,8 @@ class Pipeline:
 
     def settings(self, *, steps: int | None = None, cond_scale: float | None = None,
                  res_cond_scale: float | None = None, temperature: float | None = None,
-                 topk_ratio: float | None = None,
-                 gumbel_sample: bool | None = None) -> GenerationConfig:
+                 topk_ratio: float | None = None, gumbel_sample: bool | None = None,
+                 choice_temperature: float | None = None) -> GenerationConfig:
         """The run's generation settings (`config.generation`: the paper's unless the run's
         config says otherwise) with the given ones replaced; None keeps a setting.
 
@@ -184,11 +184,14 @@ class Pipeline:
         of the masked transformer (4, KIT 2); res_cond_scale: guidance of the residual one (5);
         temperature: sampling temperature, 0 takes the most likely code (1); topk_ratio: the
         fraction of the smallest logits filtered out before sampling (0.9); gumbel_sample:
-        base-layer codes by Gumbel-max (True) or `jax.random.categorical` (False)."""
+        base-layer codes by Gumbel-max (True) or `jax.random.categorical` (False);
+        choice_temperature: annealed Gumbel noise on the confidences that decide which tokens a
+        step keeps, 0 keeps the most confident (MoMask's, 0; MaskGIT's 4.5)."""
         if gumbel_sample is not None and not isinstance(gumbel_sample, bool | np.bool_):
             raise ValueError(f"gumbel_sample: expected True or False, got {gumbel_sample!r}")
         changes = {"steps": steps, "cond_scale": cond_scale, "res_cond_scale": res_cond_scale,
-                   "temperature": temperature, "topk_ratio": topk_ratio}
+                   "temperature": temperature, "topk_ratio": topk_ratio,
+                   "choice_temperature": choice_temperature}
         changes = {k: v for k, v in changes.items() if v is not None}
         for name, value in changes.items():
             if isinstance(value, bool) or not isinstance(value, int | float | np.number) \
@@ -244,7 +247,8 @@ class Pipeline:
                  seed: int = 0, num_samples: int = 1, **settings) -> Motions:
         """Motions for `texts` (each repeated `num_samples` times), `lengths` in frames or None
         (sampled from the length estimator). `settings`: generation settings to change for this
-        call (`steps`, `cond_scale`, `res_cond_scale`, `temperature`, `topk_ratio`; see
+        call (`steps`, `cond_scale`, `res_cond_scale`, `temperature`, `topk_ratio`,
+        `choice_temperature`; see
         `Pipeline.settings`)."""
         g = self.settings(**settings)
         texts = self._check_texts(texts)

@@ -73,7 +73,7 @@ def finite_float(text: str) -> float:
 # The generation flags of `generate` / `edit` and the `Pipeline.settings` argument each sets.
 GENERATION_FLAGS = {"time_steps": "steps", "cond_scale": "cond_scale",
                     "res_cond_scale": "res_cond_scale", "temperature": "temperature",
-                    "topk_ratio": "topk_ratio"}
+                    "topk_ratio": "topk_ratio", "choice_temperature": "choice_temperature"}
 
 
 def generation_settings(args, config: Config) -> dict:

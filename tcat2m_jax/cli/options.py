@@ -124,6 +124,9 @@ def add_generation_flags(p: argparse.ArgumentParser) -> None:
                    help="sampling temperature; 0 takes the most likely code (1)")
     g.add_argument("--topk-ratio", type=checks.finite_float, default=None,
                    help="fraction of the smallest logits filtered out before sampling (0.9)")
+    g.add_argument("--choice-temperature", type=checks.finite_float, default=None,
+                   help="annealed Gumbel noise on the confidences that choose the tokens each "
+                        "step keeps; 0 keeps the most confident (0; MaskGIT 4.5)")
 
 
 def generation_sets(args: argparse.Namespace, config) -> dict:

@@ -283,6 +283,10 @@ class GenerationConfig:
     # Base-layer sampling: Gumbel-max (True, counter-hash noise, ~4x cheaper on CPU) or
     # jax.random.categorical (False, MoMask's default multinomial path); same distribution.
     gumbel_sample: bool = True
+    # Which tokens a decoding step keeps: 0 re-masks the least confident (MoMask); tau > 0 adds
+    # annealed Gumbel noise to their log-confidence first (MaskGIT's choice temperature, 4.5 in
+    # its paper), so a step does not keep the same confident code at neighbouring positions.
+    choice_temperature: float = 0.0
 
     def __post_init__(self):
         # Upper bounds: past them a value is a typo, and a huge guidance scale overflows the
@@ -293,6 +297,8 @@ class GenerationConfig:
                self.topk_ratio)
         _check(0 <= self.temperature <= MAX_TEMPERATURE, "generation", "temperature",
                f"in [0, {MAX_TEMPERATURE:g}]", self.temperature)
+        _check(0 <= self.choice_temperature <= MAX_TEMPERATURE, "generation",
+               "choice_temperature", f"in [0, {MAX_TEMPERATURE:g}]", self.choice_temperature)
         for name in ("cond_scale", "res_cond_scale"):
             _check(-MAX_GUIDANCE <= getattr(self, name) <= MAX_GUIDANCE, "generation", name,
                    f"in [-{MAX_GUIDANCE:g}, {MAX_GUIDANCE:g}]", getattr(self, name))
@@ -300,7 +306,8 @@ class GenerationConfig:
     def base_kwargs(self) -> dict[str, Any]:
         """The keywords of `ops.sampling.masked_decode` / `masked_inpaint` these settings set."""
         return dict(steps=self.steps, cond_scale=self.cond_scale, temperature=self.temperature,
-                    topk_ratio=self.topk_ratio, gumbel=self.gumbel_sample)
+                    topk_ratio=self.topk_ratio, gumbel=self.gumbel_sample,
+                    choice_temperature=self.choice_temperature)
 
     def residual_kwargs(self) -> dict[str, Any]:
         """The keywords of `ops.sampling.residual_decode` these settings set."""

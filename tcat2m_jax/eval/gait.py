@@ -18,15 +18,24 @@ oscillates once per stride and the two heights are anti-correlated. Measured:
 - `stride_hz`: d(t)'s dominant frequency (strides per second; FFT peak in 0.3-4 Hz, the mean
   removed, a Hann window);
 - `stride_m`: the root's horizontal path length divided by the number of strides (metres per
-  stride, the distance covered by one left + one right step).
+  stride, the distance covered by one left + one right step);
+- `period_cv`: how steady the rhythm is, the coefficient of variation (std / mean) of the
+  stride periods, the times between d(t)'s successive upward crossings of its mean (with a
+  hysteresis of 0.3 std: a crossing counts once d has been below -0.3 std, then above +0.3
+  std); NaN when the clip holds fewer than two whole strides. A walk that stalls for a second
+  and then hurries on keeps a dominant frequency in the band but not a steady period.
 A motion passes when it alternates (`anti_phase` <= -0.2), lifts its feet (`lift` >= half the
-category's ground-truth 5th percentile), and its stride frequency and length lie in the
-ground-truth band of its category widened by 20% on each side: [0.8 p5, 1.2 p95]. The band is
+category's ground-truth 5th percentile), its stride frequency and length lie in the
+ground-truth band of its category widened by 20% on each side: [0.8 p5, 1.2 p95], and its
+rhythm is steady: `period_cv` <= 1.2 x the category's ground-truth 95th percentile, or
+`STEADY_FLOOR` (0.1: a tempo that wavers by a tenth) when that is larger, since synthetic
+ground truth keeps an almost exact period (clips too short to measure count as steady). The band is
 the category's, not the paired clip's: a caption says "walks fast" or "walks in a circle", not
 the cadence, so any ground-truth walk of the category is a correct answer. By construction
 nearly every ground-truth clip passes (the tests check it on real synthetic clips), a clip with
-frozen legs fails on `lift` and `anti_phase`, and a glide (legs moving on the spot while the root
-travels) fails on `stride_m` or `lift`.
+frozen legs fails on `lift` and `anti_phase`, a glide (legs moving on the spot while the root
+travels) fails on `stride_m` or `lift`, and a stutter (the same clip played alternately slower
+and faster) fails on `period_cv`.
 
 **Jump.** The root's apex above its standing height: max over frames of the root height minus
 its median (a jump clip stands most of the time; crouching lowers the median only slightly).
@@ -52,6 +61,8 @@ JUMP_CATEGORIES = ("jump",)
 ANTI_PHASE_MAX = -0.2
 BAND_MARGIN = 0.2
 MIN_STRIDE_HZ, MAX_STRIDE_HZ = 0.3, 4.0
+CROSSING_HYSTERESIS = 0.3  # x std of d(t)
+STEADY_FLOOR = 0.1
 
 
 class GaitMeasures(NamedTuple):
@@ -59,6 +70,7 @@ class GaitMeasures(NamedTuple):
     anti_phase: float  # corr(h_L, h_R)
     stride_hz: float   # strides per second
     stride_m: float    # root path per stride, metres
+    period_cv: float   # std / mean of the stride periods; NaN under two whole strides
 
 
 @dataclass(frozen=True)
@@ -68,6 +80,7 @@ class GaitReference:
     min_lift: float
     stride_hz: tuple[float, float]
     stride_m: tuple[float, float]
+    max_period_cv: float
     clips: int
 
 
@@ -105,26 +118,49 @@ def gait_measures(joints, *, fps: float, feet=HUMANML3D_FEET, root: int = 0) -> 
             den = y0 - 2 * y1 + y2
             if abs(den) > 1e-12:
                 stride_hz = float((k + 0.5 * (y0 - y2) / den) * fps / t)
+    periods = stride_periods(d, fps=fps)
+    period_cv = float(periods.std() / periods.mean()) if len(periods) >= 2 else float("nan")
     path = np.linalg.norm(np.diff(joints[:, root, [0, 2]], axis=0), axis=1).sum()
     strides = stride_hz * t / fps
     stride_m = float(path / strides) if strides > 0 else 0.0
     return GaitMeasures(lift=lift, anti_phase=anti_phase, stride_hz=stride_hz,
-                        stride_m=stride_m)
+                        stride_m=stride_m, period_cv=period_cv)
+
+
+def stride_periods(d: np.ndarray, *, fps: float) -> np.ndarray:
+    """Seconds between the successive upward crossings of `d [T]`'s mean, each counted once
+    `d` has gone below -h and then above +h, h = `CROSSING_HYSTERESIS` x its std (a wobble
+    near the mean is not a stride). [P] periods, P >= 0."""
+    d = np.asarray(d, np.float64) - np.mean(d)
+    h = CROSSING_HYSTERESIS * float(d.std())
+    ups, armed = [], False
+    for k, v in enumerate(d):
+        if v < -h:
+            armed = True
+        elif v > h and armed:
+            ups.append(k)
+            armed = False
+    return np.diff(np.asarray(ups, np.float64)) / fps
 
 
 def gait_reference(measures: list[GaitMeasures]) -> GaitReference:
-    """The band of a category's ground-truth clips: half the 5th percentile of `lift`, and the
-    5th-95th percentile of stride frequency and length widened by `BAND_MARGIN`."""
+    """The band of a category's ground-truth clips: half the 5th percentile of `lift`, the
+    5th-95th percentile of stride frequency and length widened by `BAND_MARGIN`, and the
+    steadiness bound: the 95th percentile of `period_cv` widened by it, at least
+    `STEADY_FLOOR`."""
     if len(measures) < 2:
         raise ValueError(f"gait_reference: expected the measures of >= 2 ground-truth clips, "
                          f"got {len(measures)}")
-    m = np.asarray(measures, np.float64)                                  # [N, 4]
+    m = np.asarray(measures, np.float64)                                  # [N, 5]
     lo, hi = np.percentile(m, 5, axis=0), np.percentile(m, 95, axis=0)
+    cvs = m[:, 4][np.isfinite(m[:, 4])]
+    cv_hi = float(np.percentile(cvs, 95)) if len(cvs) else 0.0
     return GaitReference(min_lift=0.5 * float(lo[0]),
                          stride_hz=((1 - BAND_MARGIN) * float(lo[2]),
                                     (1 + BAND_MARGIN) * float(hi[2])),
                          stride_m=((1 - BAND_MARGIN) * float(lo[3]),
                                    (1 + BAND_MARGIN) * float(hi[3])),
+                         max_period_cv=max((1 + BAND_MARGIN) * cv_hi, STEADY_FLOOR),
                          clips=len(measures))
 
 
@@ -135,6 +171,7 @@ def gait_passes(m: GaitMeasures, ref: GaitReference) -> dict[str, bool]:
         "lifts_feet": m.lift >= ref.min_lift,
         "stride_hz": ref.stride_hz[0] <= m.stride_hz <= ref.stride_hz[1],
         "stride_m": ref.stride_m[0] <= m.stride_m <= ref.stride_m[1],
+        "steady": not m.period_cv > ref.max_period_cv,  # NaN (too short to tell): steady
     }
     out["pass"] = all(out.values())
     return out
@@ -200,12 +237,12 @@ class MotionChecks:
         categories, and "jump": {"samples", "pass_rate", "apex_mean", "reference_apex"}."""
         out: dict = {}
         for category, rows in sorted(self.gait.items()):
-            keys = ("alternates", "lifts_feet", "stride_hz", "stride_m")
+            keys = ("alternates", "lifts_feet", "stride_hz", "stride_m", "steady")
             out[category] = {
                 "samples": len(rows),
                 "pass_rate": float(np.mean([r["passes"]["pass"] for r in rows])),
                 **{f"{k}_rate": float(np.mean([r["passes"][k] for r in rows])) for k in keys},
-                **{f"{k}_mean": float(np.mean([r["measures"][k] for r in rows]))
+                **{f"{k}_mean": _mean([r["measures"][k] for r in rows])
                    for k in GaitMeasures._fields},
             }
         if self.jumps:
@@ -215,3 +252,9 @@ class MotionChecks:
                                                        for a in self.jumps])),
                            "apex_mean": float(np.mean(self.jumps)), "reference_apex": ref}
         return out
+
+
+def _mean(values: list[float]) -> float | None:
+    """The mean of the finite values (a short clip has no `period_cv`), None if there are none."""
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else None

@@ -676,7 +676,8 @@ def motion_check_lines(checks: Mapping[str, Any], *, prefix: str = "") -> list[s
     lines = []
     for category in sorted(set(gen) | set(gt)):
         what = ("root apex >= 0.8 x the ground truth's mean apex" if category == "jump" else
-                "feet alternate, lift, stride frequency and length in the ground truth's band")
+                "feet alternate, lift, steady stride frequency and length in the ground "
+                "truth's band")
 
         def rate(entry):
             return "n/a" if entry is None else f"{entry['pass_rate']:.3f} of {entry['samples']}"

@@ -136,8 +136,9 @@ def _check_common(steps, temperature, topk_ratio):
 def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B N"],
                    fixed: Bool[Array, "B N"], lengths: Int[Array, " B"], *, steps: int = 10,
                    cond_scale: Scale = 4.0, temperature: Scale = 1.0, topk_ratio: float = 0.9,
-                   gumbel: bool = False, num_codes: int | None = None,
-                   mask_id: int | None = None, pad_id: int | None = None,
+                   gumbel: bool = False, choice_temperature: float = 0.0,
+                   num_codes: int | None = None, mask_id: int | None = None,
+                   pad_id: int | None = None,
                    identical_first_step: bool = False) -> Int[Array, "B N"]:
     """Regenerate the valid, non-`fixed` tokens of `codes`; fixed tokens never change.
 
@@ -146,11 +147,20 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
     re-predicted. Positions >= lengths[b] are `pad_id` in the result. `num_codes` (K) defaults
     to the callback's logits size; `mask_id` to K, `pad_id` to K+1.
 
+    `choice_temperature` (static, >= 0): 0 ranks the tokens to re-mask by their confidence
+    alone (MoMask); tau > 0 ranks them by log(confidence) + tau (1 - (s + 1) / steps) g, g
+    standard Gumbel noise drawn per position (MaskGIT's randomized re-masking, annealed to 0
+    at the last step; its paper's default tau is 4.5).
+
     `identical_first_step` (static): the first step's input ids are the same in every row
     (`masked_decode` with equal lengths), so its unconditioned pass runs on one row (B + 1
     rows instead of 2B; ~5% of the base layer's cost at B = 32, same result).
     """
     _check_common(steps, temperature, topk_ratio)
+    if (isinstance(choice_temperature, bool) or not isinstance(choice_temperature, (int, float))
+            or not choice_temperature >= 0):
+        raise ValueError(f"choice_temperature: expected a number >= 0, got "
+                         f"{choice_temperature!r}")
     if codes.ndim != 2:
         raise ValueError(f"codes: expected [B, N] ids, got shape {codes.shape}")
     b, n = codes.shape
@@ -185,6 +195,10 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
         ids = jnp.where(is_mask, pred, ids)
         probs = jax.nn.softmax(logits, axis=-1)
         conf = jnp.take_along_axis(probs, pred[..., None], axis=-1)[..., 0]
+        if choice_temperature > 0:
+            anneal = choice_temperature * (1.0 - (step + 1) / steps)
+            noise = gumbel_noise(jax.random.fold_in(key, steps + step), conf.shape, conf.dtype)
+            conf = jnp.log(jnp.maximum(conf, 1e-20)) + anneal * noise
         scores = jnp.where(is_mask, conf, jnp.inf)
         return ids, scores
 
@@ -200,8 +214,9 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
 def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, " B"], *,
                   seq_len: int, steps: int = 10, cond_scale: Scale = 4.0,
                   temperature: Scale = 1.0, topk_ratio: float = 0.9, gumbel: bool = False,
-                  num_codes: int | None = None, mask_id: int | None = None,
-                  pad_id: int | None = None, equal_lengths: bool = False) -> Int[Array, "B N"]:
+                  choice_temperature: float = 0.0, num_codes: int | None = None,
+                  mask_id: int | None = None, pad_id: int | None = None,
+                  equal_lengths: bool = False) -> Int[Array, "B N"]:
     """Generate base-layer codes [B, N=seq_len] from all-masked sequences of `lengths` tokens.
 
     See the module docstring for the callback and the schedule; padded positions are `pad_id`
@@ -222,7 +237,8 @@ def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, "
     return masked_inpaint(key, logits_fn, jnp.zeros((b, seq_len), jnp.int32),
                           jnp.zeros((b, seq_len), bool), lengths, steps=steps,
                           cond_scale=cond_scale, temperature=temperature,
-                          topk_ratio=topk_ratio, gumbel=gumbel, num_codes=num_codes,
+                          topk_ratio=topk_ratio, gumbel=gumbel,
+                          choice_temperature=choice_temperature, num_codes=num_codes,
                           mask_id=mask_id, pad_id=pad_id, identical_first_step=equal_lengths)
 
 

@@ -1,5 +1,5 @@
 """The gait and jump checks on real synthetic clips: ground-truth walks, runs and jumps pass,
-frozen legs, a glide and a crouch fail (`tcat2m_jax/eval/gait.py`)."""
+frozen legs, a glide, a stutter and a crouch fail (`tcat2m_jax/eval/gait.py`)."""
 
 from __future__ import annotations
 
@@ -77,6 +77,48 @@ def test_frozen_legs_and_stepping_on_the_spot_fail(data):
     assert spot["walk"]["stride_m_rate"] <= 0.1 and spot["walk"]["pass_rate"] <= 0.1
 
 
+def _stutter(joints, *, fps=20.0, period_s=3.0):
+    """The clip replayed at alternately 0.5x and 1.5x speed (period_s seconds each cycle):
+    the same poses and path, the mean tempo kept, the rhythm unsteady."""
+    t = np.arange(len(joints)) / fps
+    speed = 1.0 + 0.5 * np.sign(np.sin(2 * np.pi * t / period_s))
+    source = np.minimum(np.cumsum(speed) - speed[0], len(joints) - 1)
+    lo = np.floor(source).astype(int)
+    hi = np.minimum(lo + 1, len(joints) - 1)
+    w = (source - lo)[:, None, None]
+    out = (1 - w) * joints[lo] + w * joints[hi]
+    end = int(np.searchsorted(source, len(joints) - 1))  # stop where the source runs out
+    return out[: max(end, 8)]
+
+
+def test_a_stutter_fails_on_its_unsteady_rhythm(data):
+    """Walks and runs replayed slower and faster in turn keep alternating feet and a dominant
+    frequency, but not a steady stride period; the originals are steady."""
+    reference, clips = data
+    long = [(c, j) for c, j in clips if c in ("walk", "run") and len(j) >= 120]
+    assert len(long) >= 12
+    steady = _rate(reference, long)
+    stutter = _rate(reference, [(c, _stutter(j)) for c, j in long])
+    for category in ("walk", "run"):
+        assert steady[category]["steady_rate"] == 1.0
+        assert stutter[category]["alternates_rate"] == 1.0
+        assert stutter[category]["steady_rate"] <= 0.2, (category, stutter[category])
+        assert stutter[category]["period_cv_mean"] > 3 * steady[category]["period_cv_mean"]
+    for ref in reference["gait"].values():
+        assert ref.max_period_cv >= gait.STEADY_FLOOR
+
+
+def test_stride_periods_count_crossings_once():
+    """A 1 Hz oscillation with a small fast wobble on top: one period per second, the wobble
+    below the hysteresis ignored; a constant signal has none."""
+    t = np.arange(200) / 20.0
+    d = np.sin(2 * np.pi * t) + 0.05 * np.sin(2 * np.pi * 7 * t)
+    periods = gait.stride_periods(d, fps=20.0)
+    np.testing.assert_allclose(periods, 1.0, atol=0.051)
+    assert len(periods) == 8  # crossings at t = 1..9 s (the one at 0 s is not armed yet)
+    assert len(gait.stride_periods(np.zeros(50), fps=20.0)) == 0
+
+
 def _crouch(joints):
     """A jump whose flights are cut off: the root never rises above its standing height."""
     out = joints.copy()
@@ -111,5 +153,6 @@ def test_measures_of_a_constructed_alternating_gait():
     assert m.stride_hz == pytest.approx(1.0, abs=0.02)
     assert m.stride_m == pytest.approx(1.2, rel=0.03)
     assert m.anti_phase < -0.4 and m.lift > 0.05
+    assert m.period_cv < 0.02
     with pytest.raises(ValueError, match=r"joints: expected \[T, J, 3\]"):
         gait.gait_measures(joints[0], fps=fps)

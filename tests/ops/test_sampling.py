@@ -125,6 +125,46 @@ def test_masked_count_follows_schedule_and_remasks_least_confident():
     assert np.all(np.asarray(out)[np.arange(10)[None] < lengths[:, None]] == 2)
 
 
+def _masked_per_step(steps, lengths, **kw):
+    """The is-mask pattern of every step of a decode whose confidence rises with position."""
+    seen = []
+
+    def fn(ids, drop_cond):
+        jax.debug.callback(lambda x: seen.append(np.asarray(x)), ids, ordered=True)
+        pos = jnp.arange(ids.shape[1], dtype=jnp.float32)
+        return jnp.broadcast_to(((pos[:, None] + 1) * 0.5) * jax.nn.one_hot(2, K)[None],
+                                ids.shape + (K,))
+
+    b = len(lengths)
+    out = jax.jit(lambda key, l: masked_decode(key, fn, l, seq_len=10, steps=steps,
+                                               cond_scale=3.0, temperature=0.0, **kw))(
+        jax.random.key(0), jnp.asarray(lengths))
+    jax.effects_barrier()
+    return np.asarray(out), [ids[:b] == K for ids in seen]
+
+
+def test_choice_temperature_randomises_which_tokens_are_kept():
+    """MaskGIT's choice noise changes which positions a step re-masks, never how many, nor the
+    sampled codes; 0 is the plain lowest-confidence rule (a prefix here)."""
+    lengths = np.array([10, 10, 10, 10])
+    steps = 4
+    expected = _schedule(lengths, steps)
+    out0, plain = _masked_per_step(steps, lengths)
+    out1, noisy = _masked_per_step(steps, lengths, choice_temperature=50.0)
+    prefix = [np.all(m == (np.arange(10)[None] < expected[s][:, None]))
+              for s, m in enumerate(noisy)]
+    for s in range(steps):
+        np.testing.assert_array_equal(plain[s].sum(1), expected[s])
+        np.testing.assert_array_equal(noisy[s].sum(1), expected[s], err_msg=f"step {s}")
+    assert all(np.all(m == (np.arange(10)[None] < expected[s][:, None]))
+               for s, m in enumerate(plain))
+    # Step 1 re-masks expected[1] = 7 of 10 by noisy rank: a prefix by chance in 1 of
+    # C(10, 7) = 120 draws per row, all four rows with probability 120**-4.
+    assert not prefix[1]
+    np.testing.assert_array_equal(out0, out1)
+    np.testing.assert_array_equal(out1, 2)
+
+
 def test_equal_lengths_shares_the_first_unconditioned_pass():
     """Same codes as the plain decode; the first call gets B + 1 rows, the others 2B."""
     shapes = []
@@ -213,6 +253,9 @@ def test_bad_arguments():
     with pytest.raises(ValueError, match="fixed"):
         masked_inpaint(jax.random.key(0), prefer(1), jnp.zeros((1, 4), jnp.int32),
                        jnp.zeros((1, 3), bool), jnp.array([3]))
+    with pytest.raises(ValueError, match="choice_temperature"):
+        masked_decode(jax.random.key(0), prefer(1), jnp.array([3]), seq_len=4,
+                      choice_temperature=-1.0)
     with pytest.raises(ValueError, match="2B"):
         masked_decode(jax.random.key(0), lambda ids, d: jnp.zeros((1, 4, K)), jnp.array([3]),
                       seq_len=4)
@@ -233,7 +276,7 @@ def test_generation_config_keywords_are_the_samplers_parameters():
                        (sampling.residual_decode, g.residual_kwargs())):
         assert set(kwargs) <= set(inspect.signature(fn).parameters), fn.__name__
     assert g.base_kwargs() == dict(steps=3, cond_scale=2.5, temperature=0.5, topk_ratio=0.8,
-                                   gumbel=False)
+                                   gumbel=False, choice_temperature=0.0)
     assert g.residual_kwargs() == dict(cond_scale=1.5, temperature=0.5, topk_ratio=0.8)
     assert hash(g) == hash(GenerationConfig(steps=3, cond_scale=2.5, res_cond_scale=1.5,
                                             temperature=0.5, topk_ratio=0.8,
