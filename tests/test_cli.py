@@ -98,6 +98,8 @@ def _files(tmp_path):
       "1.5"], "--topk-ratio: expected in [0, 1), got 1.5"),
     (["generate", "walk", "--run", "RUN", "--length", "40", "--out", "T/o", "--temperature",
       "-1"], "--temperature: expected in [0, 100], got -1.0"),
+    (["generate", "walk", "--run", "RUN", "--length", "40", "--out", "T/o",
+      "--choice-temperature", "-2"], "--choice-temperature: expected in [0, 100], got -2.0"),
     (["edit", "T/motion.npy", "jump", "--run", "RUN", "--start", "0", "--end", "8", "--out",
       "T/o", "--topk-ratio", "-0.5"], "--topk-ratio: expected in [0, 1), got -0.5"),
     (["render", "T/archive.npz", "--out", "T/x.gif"], "JOINTS T/archive.npz: expected a .npy"),
