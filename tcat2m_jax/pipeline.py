@@ -296,6 +296,26 @@ class Pipeline:
         codes = np.where(np.arange(self.n_max)[None, :, None] < tokens[:, None, None], codes, -1)
         return codes, self._decode(codes, tokens)
 
+    def reconstruct(self, features: np.ndarray, frames: np.ndarray) -> Motions:
+        """The tokenizer's reconstruction of motions `features` [B, T, F] (de-normalised, T a
+        multiple of 4, row b valid up to `frames[b]`, multiples of 4): each row tokenized and
+        decoded at its own length. What the codes keep of a motion (the ceiling of
+        generation); `Motions.codes` holds the codes, -1 past each length."""
+        feats = np.asarray(features, np.float32)
+        frames = np.asarray(frames)
+        if feats.ndim != 3 or feats.shape[1] % self.unit or feats.shape[2] != self.mean.shape[-1]:
+            raise ValueError(f"features: expected [B, T, {self.mean.shape[-1]}] with T a "
+                             f"multiple of {self.unit}, got {feats.shape}")
+        if (frames.shape != (feats.shape[0],) or not np.issubdtype(frames.dtype, np.integer)
+                or np.any(frames % self.unit) or np.any(frames < self.unit)
+                or np.any(frames > feats.shape[1])):
+            raise ValueError(f"frames: expected {feats.shape[0]} integers, multiples of "
+                             f"{self.unit} in [{self.unit}, {feats.shape[1]}], got {frames}")
+        frames = frames.astype(np.int32)
+        codes = self._tokenize((feats - self.mean) / self.std, frames)
+        return self._finish([""] * len(frames), frames, codes,
+                            self._decode(codes, frames // self.unit))
+
     def residuals_from_base(self, cond: np.ndarray, features: np.ndarray, frames: np.ndarray,
                             *, key: jax.Array, settings: GenerationConfig | None = None
                             ) -> tuple[np.ndarray, np.ndarray]:

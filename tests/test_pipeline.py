@@ -47,6 +47,29 @@ def test_residuals_from_base_keep_the_given_base_layer(pipe, source):
         pipe.residuals_from_base(cond, feats[:, :95], frames, key=jax.random.key(0))
 
 
+def test_reconstruct_codes_each_motion_at_its_own_length(pipe, source):
+    """The tokenizer's reconstruction: the same codes and motion for a row alone as in a
+    padded batch, the base layer the one `residuals_from_base` keeps, bad shapes refused."""
+    import jax
+
+    feats = np.stack([source[:96], source[100:196]])                  # [2, 96, F]
+    frames = np.array([96, 60])
+    rec = pipe.reconstruct(feats, frames)
+    assert rec.codes.shape == (2, 24, pipe.num_quantizers) and list(rec.lengths) == [96, 60]
+    assert (rec.codes[1, 15:] == -1).all() and (rec.codes[1, :15] >= 0).all()
+    alone = pipe.reconstruct(feats[1:, :60], frames[1:])
+    np.testing.assert_array_equal(alone.codes[0], rec.codes[1, :15])
+    np.testing.assert_allclose(alone.motion(0)[0], rec.motion(1)[0], atol=1e-5)
+    assert rec.motion(1)[0].shape == (60, feats.shape[2])
+    cond = pipe.encode_text(["a", "b"])
+    base, _ = pipe.residuals_from_base(cond, feats, frames, key=jax.random.key(0))
+    np.testing.assert_array_equal(base[..., 0], rec.codes[..., 0])
+    with pytest.raises(ValueError, match="features: expected"):
+        pipe.reconstruct(feats[:, :95], frames)
+    with pytest.raises(ValueError, match="frames: expected 2 integers"):
+        pipe.reconstruct(feats, np.array([96, 62]))
+
+
 @pytest.mark.parametrize("frames, start, end", [(300, 20, 60), (300, 250, 300), (83, 40, 83)])
 def test_edit_returns_every_frame_of_the_motion(pipe, source, frames, start, end):
     features = source[:frames]

@@ -5,6 +5,8 @@
     gait_passes(m, reference) -> dict[str, bool]         (each criterion, and "pass")
     jump_apex(joints [T, J, 3], *, root=0) -> float       (metres above the standing height)
     jump_passes(apex, reference_apex, *, fraction=0.8) -> bool
+    stride_periods(d [T], *, fps) -> [P] seconds         (between upward crossings of d)
+    stuttered(joints [T, J, 3], *, fps) -> [T', J, 3]    (replayed at a wavering tempo)
 
 R-precision and FID say whether a motion matches its caption in the evaluator's embedding; they
 cannot see a walk whose legs barely move while the body glides forward. These checks read the
@@ -175,6 +177,22 @@ def gait_passes(m: GaitMeasures, ref: GaitReference) -> dict[str, bool]:
     }
     out["pass"] = all(out.values())
     return out
+
+
+def stuttered(joints, *, fps: float, period_s: float = 3.0) -> np.ndarray:
+    """`joints [T, J, 3]` replayed at alternately 0.5x and 1.5x speed, `period_s` seconds per
+    cycle (linear interpolation between frames; it ends where the clip does): the same poses
+    and path at a wavering tempo. The unsteady motion the steadiness criterion must fail
+    (tests/eval/test_gait.py, benchmarks/gait_rhythm.py --smoke)."""
+    joints = _check_joints(joints, HUMANML3D_FEET if np.shape(joints)[1] == 22 else KIT_FEET)
+    t = np.arange(len(joints)) / fps
+    speed = 1.0 + 0.5 * np.sign(np.sin(2 * np.pi * t / period_s))
+    source = np.minimum(np.cumsum(speed) - speed[0], len(joints) - 1)
+    lo = np.floor(source).astype(int)
+    hi = np.minimum(lo + 1, len(joints) - 1)
+    w = (source - lo)[:, None, None]
+    end = max(int(np.searchsorted(source, len(joints) - 1)), 8)
+    return ((1 - w) * joints[lo] + w * joints[hi])[:end]
 
 
 def jump_apex(joints, *, root: int = 0) -> float:

@@ -77,20 +77,6 @@ def test_frozen_legs_and_stepping_on_the_spot_fail(data):
     assert spot["walk"]["stride_m_rate"] <= 0.1 and spot["walk"]["pass_rate"] <= 0.1
 
 
-def _stutter(joints, *, fps=20.0, period_s=3.0):
-    """The clip replayed at alternately 0.5x and 1.5x speed (period_s seconds each cycle):
-    the same poses and path, the mean tempo kept, the rhythm unsteady."""
-    t = np.arange(len(joints)) / fps
-    speed = 1.0 + 0.5 * np.sign(np.sin(2 * np.pi * t / period_s))
-    source = np.minimum(np.cumsum(speed) - speed[0], len(joints) - 1)
-    lo = np.floor(source).astype(int)
-    hi = np.minimum(lo + 1, len(joints) - 1)
-    w = (source - lo)[:, None, None]
-    out = (1 - w) * joints[lo] + w * joints[hi]
-    end = int(np.searchsorted(source, len(joints) - 1))  # stop where the source runs out
-    return out[: max(end, 8)]
-
-
 def test_a_stutter_fails_on_its_unsteady_rhythm(data):
     """Walks and runs replayed slower and faster in turn keep alternating feet and a dominant
     frequency, but not a steady stride period; the originals are steady."""
@@ -98,7 +84,7 @@ def test_a_stutter_fails_on_its_unsteady_rhythm(data):
     long = [(c, j) for c, j in clips if c in ("walk", "run") and len(j) >= 120]
     assert len(long) >= 12
     steady = _rate(reference, long)
-    stutter = _rate(reference, [(c, _stutter(j)) for c, j in long])
+    stutter = _rate(reference, [(c, gait.stuttered(j, fps=20.0)) for c, j in long])
     for category in ("walk", "run"):
         assert steady[category]["steady_rate"] == 1.0
         assert stutter[category]["alternates_rate"] == 1.0
