@@ -101,6 +101,19 @@ def manifest_of(size: grid.GridSize, seeds: int) -> dict:
     return json.loads(json.dumps(doc))  # as grid.json reads back (tuples as lists)
 
 
+def cell_sections(config: dict) -> dict:
+    """What of a base config a cell depends on: the tokenizer's sections, the evaluator's and
+    the evaluation's, read through `Config` (a field added to the schema since takes its
+    default). A cell trains and measures a tokenizer only, so a transformer or generation
+    setting changed since does not make the folder another grid."""
+    from tcat2m_jax.config import Config
+    from tcat2m_jax.store.run_dir import EVALUATOR_SECTIONS, STAGE_SECTIONS
+
+    full = json.loads(json.dumps(Config.from_dict(config).to_dict()))
+    keep = (*STAGE_SECTIONS["vq"], *EVALUATOR_SECTIONS, "eval")
+    return {k: full[k] for k in keep if k in full}
+
+
 def check_manifest(out: Path, manifest: dict) -> dict:
     """DIR/grid.json: written on the first run; a later run must describe the same grid (same
     size and base config, a variant of the same name with the same overrides); its tables,
@@ -110,10 +123,10 @@ def check_manifest(out: Path, manifest: dict) -> dict:
         write_json_atomic(path, manifest)
         return manifest
     stored = json.loads(path.read_text())
-    for key in ("size", "base_config"):
-        if stored[key] != manifest[key]:
+    for key, read in (("size", lambda d: d), ("base_config", cell_sections)):
+        if read(stored[key]) != read(manifest[key]):
             raise SystemExit(f"{path}: this folder holds another grid ({key} differs: stored "
-                             f"{json.dumps(stored[key])[:300]}); use another --out")
+                             f"{json.dumps(read(stored[key]))[:300]}); use another --out")
     known = {v["name"]: v for v in stored["variants"]}
     for v in manifest["variants"]:
         ran = sorted((out / "cells").glob(f"{v['name']}__s*.json"))

@@ -45,8 +45,10 @@ def get_config() -> Config:
                                                  checkpoint_every=1000, eval_every=1000),
         # Guidance 2 instead of 4: chosen on the val split (benchmarks/quality.py
         # --sweep-sampling): FID 0.034 against 0.238, walks passing the gait check 0.47 against
-        # 0.41, top-3 the same (docs/quality.md).
-        generation=GenerationConfig(cond_scale=2.0),
+        # 0.41, top-3 the same. Choice temperature 2 (MaskGIT's re-masking noise; MoMask has
+        # none): FID 0.016 against 0.026 on val with the 15000-step masked transformer, top-3
+        # and the gait checks the same within their intervals (docs/quality.md).
+        generation=GenerationConfig(cond_scale=2.0, choice_temperature=2.0),
         evaluator=EvaluatorConfig(dim_text_hidden=256, dim_motion_hidden=256,
                                   dim_movement_enc_hidden=256, dim_movement_latent=256,
                                   dim_coemb_hidden=256, movement_steps=1500, num_steps=3000,

@@ -96,6 +96,21 @@ def test_a_folder_of_another_grid_is_refused(tmp_path, monkeypatch):
     other = dataclasses.replace(size, vq_steps=size.vq_steps + 1)
     with pytest.raises(SystemExit, match="holds another grid"):
         ablations.check_manifest(tmp_path, ablations.manifest_of(other, 3))
+    # The base config: a tokenizer setting makes another grid; a generation setting (cells
+    # train and measure tokenizers only) or a field added to the schema since does not.
+    for section, field, value, refused in (("vq_train", "learning_rate", 1.0, True),
+                                           ("generation", "cond_scale", 7.0, False)):
+        changed = ablations.manifest_of(size, 3)
+        changed["base_config"][section][field] = value
+        if refused:
+            with pytest.raises(SystemExit, match="base_config differs"):
+                ablations.check_manifest(tmp_path, changed)
+        else:
+            ablations.check_manifest(tmp_path, changed)
+    older = json.loads((tmp_path / "grid.json").read_text())
+    del older["base_config"]["generation"]["choice_temperature"]
+    write_json_atomic(tmp_path / "grid.json", older)
+    ablations.check_manifest(tmp_path, ablations.manifest_of(size, 3))
     # A variant redefined since: refused once one of its cells ran, taken over before.
     stored = json.loads((tmp_path / "grid.json").read_text())
     stored["variants"][0]["overrides"] = {"vq": {"width": 1}}
