@@ -69,7 +69,8 @@ def summarise(references: dict, rows: list[dict]) -> dict:
         mine = [r for r in rows if r["category"] == category]
         if not mine:
             continue
-        cvs = np.array([gait.gait_measures(r["joints"], fps=20.0).period_cv for r in mine])
+        # The measures MotionChecks took of each motion (in the order added), not taken again.
+        cvs = np.array([r["measures"]["period_cv"] for r in checks.gait[category]])
         entry = dict(summary[category])
         entry["period_cv_median"] = float(np.nanmedian(cvs))
         entry["period_cv_p90"] = float(np.nanpercentile(cvs, 90))
@@ -96,8 +97,8 @@ def plot(path: Path, curves: list[tuple[str, dict[str, np.ndarray]]]) -> None:
         for k in range(0, w, 20 * x):  # one grey line per second
             draw.line([(k, r * h), (k, r * h + h)], fill=(235, 235, 235))
         for name, joints in sources.items():
-            (al, tl), (ar, tr) = gait.HUMANML3D_FEET
-            d = joints[:, [al, tl], 1].min(1) - joints[:, [ar, tr], 1].min(1)
+            h_l, h_r = gait.foot_heights(joints)
+            d = h_l - h_r
             draw.line([(k * x, y0 - v * 110) for k, v in enumerate(d)], fill=colours[name],
                       width=2)
         draw.text((4, r * h + 2), label, fill=(0, 0, 0))

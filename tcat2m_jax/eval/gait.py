@@ -5,6 +5,7 @@
     gait_passes(m, reference) -> dict[str, bool]         (each criterion, and "pass")
     jump_apex(joints [T, J, 3], *, root=0) -> float       (metres above the standing height)
     jump_passes(apex, reference_apex, *, fraction=0.8) -> bool
+    foot_heights(joints [T, J, 3], *, feet) -> (h_L [T], h_R [T])
     stride_periods(d [T], *, fps) -> [P] seconds         (between upward crossings of d)
     stuttered(joints [T, J, 3], *, fps) -> [T', J, 3]    (replayed at a wavering tempo)
 
@@ -100,8 +101,7 @@ def _check_joints(joints: np.ndarray, feet) -> np.ndarray:
 def gait_measures(joints, *, fps: float, feet=HUMANML3D_FEET, root: int = 0) -> GaitMeasures:
     """The four gait measures of one motion `joints [T, J, 3]` (see the module docstring)."""
     joints = _check_joints(joints, feet)
-    heights = [joints[:, list(f), 1].min(axis=1) for f in feet]          # 2 x [T]
-    h_l, h_r = heights
+    h_l, h_r = foot_heights(joints, feet=feet)
     d = h_l - h_r
     lift = float(d.std())
     a, b = h_l - h_l.mean(), h_r - h_r.mean()
@@ -127,6 +127,14 @@ def gait_measures(joints, *, fps: float, feet=HUMANML3D_FEET, root: int = 0) -> 
     stride_m = float(path / strides) if strides > 0 else 0.0
     return GaitMeasures(lift=lift, anti_phase=anti_phase, stride_hz=stride_hz,
                         stride_m=stride_m, period_cv=period_cv)
+
+
+def foot_heights(joints, *, feet=HUMANML3D_FEET) -> tuple[np.ndarray, np.ndarray]:
+    """(h_L [T], h_R [T]): each foot's height, the lower of its ankle and toe joints, of
+    `joints [T, J, 3]` (y up); their difference is the d(t) of the gait measures."""
+    joints = _check_joints(joints, feet)
+    h_l, h_r = (joints[:, list(f), 1].min(axis=1) for f in feet)
+    return h_l, h_r
 
 
 def stride_periods(d: np.ndarray, *, fps: float) -> np.ndarray:
