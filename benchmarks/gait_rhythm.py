@@ -5,10 +5,10 @@ Run: `python benchmarks/gait_rhythm.py --run RUN --data D [--split val] [--seed 
 
 For every walk and run clip of the split (its first caption, its own length, at most 196
 frames) it measures four sources against the train split's gait references
-(`eval.gait.category_references`): the ground truth; the tokenizer's reconstruction
-(`Pipeline.reconstruct`); the true base layer through the residual transformer
-(`Pipeline.residuals_from_base`: the masked transformer's part replaced by the ground truth's
-tokens); and generation from the caption. Per source and category: the gait pass rate and each
+(`eval.run_eval.motion_check_references`, the bands `evaluate_run` uses): the ground truth;
+the tokenizer's reconstruction (`Pipeline.reconstruct`); the true base layer through the
+residual transformer (`Pipeline.residuals_from_base`: the masked transformer's part replaced
+by the ground truth's tokens); and generation from the caption. Per source and category: the gait pass rate and each
 criterion's, the median and 90th percentile of the stride-period CV (`period_cv`, how steady
 the rhythm is), and for the sources with codes the share of base-layer tokens equal to their
 predecessor and the longest run of one token (a held token is a held pose). `--plot` draws
@@ -111,13 +111,17 @@ def measure(args) -> dict:
     import jax
 
     import tcat2m_jax
+    from tcat2m_jax.config import DataConfig
     from tcat2m_jax.config.overrides import apply_overrides, parse_set
+    from tcat2m_jax.data.dataset import MotionDataset
+    from tcat2m_jax.eval.run_eval import motion_check_references
 
     data = Path(args.data)
-    train = clips(data, "train")
-    references = gait.category_references(
-        ((c["category"], np.load(data / "new_joints" / f"{c['id']}.npy")) for c in train),
-        fps=20.0)
+    pipe = None if args.smoke else tcat2m_jax.load(args.run)
+    data_config = DataConfig() if pipe is None else pipe.config.data
+    # The bands `evaluate_run` holds motions to: the train split's clips, from their features.
+    references = motion_check_references(MotionDataset.load(data, data_config, "train"),
+                                         joints_num=data_config.joints_num)
     rows = clips(data, args.split)
     if not rows:
         raise SystemExit(f"--data {data}: no walk or run clips in split {args.split!r}")
@@ -129,7 +133,6 @@ def measure(args) -> dict:
                                for c, j in zip(rows, truth, strict=True)]}
         return {"split": args.split, "clips": len(rows), "references": _refs(references),
                 "sources": {k: summarise(references, v) for k, v in sources.items()}}
-    pipe = tcat2m_jax.load(args.run)
     if args.set:
         pipe.config = apply_overrides(pipe.config, [parse_set(x) for x in args.set],
                                       sections=("generation",))
@@ -140,9 +143,8 @@ def measure(args) -> dict:
     frames = np.array([c["frames"] for c in rows])
     texts = [c["text"] for c in rows]
     rec = pipe.reconstruct(feats, frames)
-    codes, base_feats = pipe.residuals_from_base(pipe.encode_text(texts), feats, frames,
-                                                 key=jax.random.key(args.seed))
-    base = pipe._finish(texts, frames, codes, base_feats)
+    base = pipe.residuals_from_base(pipe.encode_text(texts), feats, frames,
+                                    key=jax.random.key(args.seed))
     gen = pipe.generate(texts, list(frames), seed=args.seed)
     made = {"reconstruction": rec, "true_base": base, "generated": gen}
     sources = {"ground_truth": [{"category": c["category"], "joints": j}

@@ -296,11 +296,9 @@ class Pipeline:
         codes = np.where(np.arange(self.n_max)[None, :, None] < tokens[:, None, None], codes, -1)
         return codes, self._decode(codes, tokens)
 
-    def reconstruct(self, features: np.ndarray, frames: np.ndarray) -> Motions:
-        """The tokenizer's reconstruction of motions `features` [B, T, F] (de-normalised, T a
-        multiple of 4, row b valid up to `frames[b]`, multiples of 4): each row tokenized and
-        decoded at its own length. What the codes keep of a motion (the ceiling of
-        generation); `Motions.codes` holds the codes, -1 past each length."""
+    def _motion_batch(self, features, frames) -> tuple[np.ndarray, np.ndarray]:
+        """`features` [B, T, F] (T a multiple of 4) and `frames` [B] (multiples of 4 in
+        [4, T]) checked: (features float32, frames int32)."""
         feats = np.asarray(features, np.float32)
         frames = np.asarray(frames)
         if feats.ndim != 3 or feats.shape[1] % self.unit or feats.shape[2] != self.mean.shape[-1]:
@@ -311,34 +309,37 @@ class Pipeline:
                 or np.any(frames > feats.shape[1])):
             raise ValueError(f"frames: expected {feats.shape[0]} integers, multiples of "
                              f"{self.unit} in [{self.unit}, {feats.shape[1]}], got {frames}")
-        frames = frames.astype(np.int32)
+        return feats, frames.astype(np.int32)
+
+    def reconstruct(self, features: np.ndarray, frames: np.ndarray) -> Motions:
+        """The tokenizer's reconstruction of motions `features` [B, T, F] (de-normalised, T a
+        multiple of 4, row b valid up to `frames[b]`, multiples of 4): each row tokenized and
+        decoded at its own length. What the codes keep of a motion (the ceiling of
+        generation); `Motions.codes` holds the codes, -1 past each length."""
+        feats, frames = self._motion_batch(features, frames)
         codes = self._tokenize((feats - self.mean) / self.std, frames)
         return self._finish([""] * len(frames), frames, codes,
                             self._decode(codes, frames // self.unit))
 
     def residuals_from_base(self, cond: np.ndarray, features: np.ndarray, frames: np.ndarray,
                             *, key: jax.Array, settings: GenerationConfig | None = None
-                            ) -> tuple[np.ndarray, np.ndarray]:
+                            ) -> Motions:
         """The residual transformer alone: the base layer of `features` [B, T, F] (de-normalised,
-        T a multiple of 4, valid up to `frames` [B]) as the tokenizer codes it, residual layers
-        1..Q-1 generated from text features `cond` [B, E], decoded. Returns (codes [B, T/4, Q]
-        with -1 past each length, features [B, T, F]): generation with the masked
-        transformer's part replaced by the ground truth's tokens, which isolates it."""
+        as for `reconstruct`) as the tokenizer codes it, residual layers 1..Q-1 generated from
+        text features `cond` [B, E], decoded at each row's length. `Motions.codes` [B, T/4, Q]
+        (-1 past each length): generation with the masked transformer's part replaced by the
+        ground truth's tokens, which isolates it."""
         g = self.config.generation if settings is None else settings
-        feats = np.asarray(features, np.float32)
-        if feats.ndim != 3 or feats.shape[1] % self.unit:
-            raise ValueError(f"features: expected [B, T, F] with T a multiple of {self.unit}, "
-                             f"got {feats.shape}")
-        tokens = np.asarray(frames, np.int32) // self.unit
-        norm = (feats - self.mean) / self.std
-        base = self._tokenize(norm, tokens * self.unit)[..., 0]  # -1 past each length
+        feats, frames = self._motion_batch(features, frames)
+        tokens = frames // self.unit
+        base = self._tokenize((feats - self.mean) / self.std, frames)[..., 0]  # -1 past lengths
         valid = np.arange(base.shape[1])[None, :] < tokens[:, None]
         codes = np.asarray(_residuals(self._res, key, jnp.asarray(cond), jnp.asarray(base),
                                       jnp.asarray(tokens), generation=g,
                                       num_quantizers=self.num_quantizers,
                                       num_codes=self.num_codes))
         codes = np.where(valid[..., None], codes, -1)
-        return codes, self._decode(codes, tokens)
+        return self._finish([""] * len(frames), frames, codes, self._decode(codes, tokens))
 
     def edit(self, features: np.ndarray, text: str, *, start: int, end: int,
              seed: int = 0, **settings) -> Motions:

@@ -38,13 +38,17 @@ def test_residuals_from_base_keep_the_given_base_layer(pipe, source):
     feats = np.stack([source[:96], source[100:196]])                  # [2, 96, F]
     frames = np.array([96, 60])
     cond = pipe.encode_text(["a person walks forward", "a person jumps"])
-    codes, out = pipe.residuals_from_base(cond, feats, frames, key=jax.random.key(0))
-    assert codes.shape == (2, 24, pipe.num_quantizers) and out.shape == feats.shape
-    own, _ = pipe.residuals_from_base(cond[:1], feats[:1], frames[:1], key=jax.random.key(1))
-    np.testing.assert_array_equal(codes[0, :, 0], own[0, :, 0])      # the base is the input's
+    out = pipe.residuals_from_base(cond, feats, frames, key=jax.random.key(0))
+    codes = out.codes
+    assert codes.shape == (2, 24, pipe.num_quantizers) and out.features.shape == feats.shape
+    assert list(out.lengths) == [96, 60] and out.motion(1)[1].shape[0] == 60
+    own = pipe.residuals_from_base(cond[:1], feats[:1], frames[:1], key=jax.random.key(1))
+    np.testing.assert_array_equal(codes[0, :, 0], own.codes[0, :, 0])  # the base is the input's
     assert (codes[1, 15:] == -1).all() and (codes[1, :15] >= 0).all()
     with pytest.raises(ValueError, match="T a multiple of 4"):
         pipe.residuals_from_base(cond, feats[:, :95], frames, key=jax.random.key(0))
+    with pytest.raises(ValueError, match="frames: expected 2 integers"):
+        pipe.residuals_from_base(cond, feats, np.array([96, 62]), key=jax.random.key(0))
 
 
 def test_reconstruct_codes_each_motion_at_its_own_length(pipe, source):
@@ -62,7 +66,7 @@ def test_reconstruct_codes_each_motion_at_its_own_length(pipe, source):
     np.testing.assert_allclose(alone.motion(0)[0], rec.motion(1)[0], atol=1e-5)
     assert rec.motion(1)[0].shape == (60, feats.shape[2])
     cond = pipe.encode_text(["a", "b"])
-    base, _ = pipe.residuals_from_base(cond, feats, frames, key=jax.random.key(0))
+    base = pipe.residuals_from_base(cond, feats, frames, key=jax.random.key(0)).codes
     np.testing.assert_array_equal(base[..., 0], rec.codes[..., 0])
     with pytest.raises(ValueError, match="features: expected"):
         pipe.reconstruct(feats[:, :95], frames)

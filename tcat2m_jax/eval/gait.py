@@ -187,12 +187,13 @@ def gait_passes(m: GaitMeasures, ref: GaitReference) -> dict[str, bool]:
     return out
 
 
-def stuttered(joints, *, fps: float, period_s: float = 3.0) -> np.ndarray:
+def stuttered(joints, *, fps: float, period_s: float = 3.0, feet=HUMANML3D_FEET
+              ) -> np.ndarray:
     """`joints [T, J, 3]` replayed at alternately 0.5x and 1.5x speed, `period_s` seconds per
     cycle (linear interpolation between frames; it ends where the clip does): the same poses
     and path at a wavering tempo. The unsteady motion the steadiness criterion must fail
     (tests/eval/test_gait.py, benchmarks/gait_rhythm.py --smoke)."""
-    joints = _check_joints(joints, HUMANML3D_FEET if np.shape(joints)[1] == 22 else KIT_FEET)
+    joints = _check_joints(joints, feet)
     t = np.arange(len(joints)) / fps
     speed = 1.0 + 0.5 * np.sign(np.sin(2 * np.pi * t / period_s))
     source = np.minimum(np.cumsum(speed) - speed[0], len(joints) - 1)

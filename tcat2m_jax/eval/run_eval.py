@@ -473,8 +473,8 @@ def _pipeline_generator(pipe, *, shuffle: bool = False, true_base: bool = False
         if captions not in cond_cache:
             cond_cache[captions] = pipe.encode_text(list(captions))
         if true_base:
-            _, feats = pipe.residuals_from_base(cond_cache[captions], batch["raw"],
-                                                batch["lengths"], key=key)
+            feats = pipe.residuals_from_base(cond_cache[captions], batch["raw"],
+                                             batch["lengths"], key=key).features
         else:
             # bucket=False: every batch at the full 49 tokens, one compiled program for the
             # split (bucketing would compile one per bucket and row count).

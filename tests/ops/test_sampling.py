@@ -92,25 +92,28 @@ def _schedule(lengths, steps):
     return np.maximum(n, 1)
 
 
-def test_masked_count_follows_schedule_and_remasks_least_confident():
-    lengths = np.array([7, 10, 3])
-    steps = 5
+def _decode_recorded(lengths, steps, **kw):
+    """A decode whose confidence rises with position (logits for code 2 grow with the index):
+    the codes [B, 10] and the ids [2B, 10] the model saw at each step ([cond; uncond])."""
     seen = []
 
-    def record(ids):
-        seen.append(np.asarray(ids))
-
     def fn(ids, drop_cond):
-        jax.debug.callback(record, ids, ordered=True)
-        # Confidence rises with position: logits for code 2 grow with the index.
+        jax.debug.callback(lambda x: seen.append(np.asarray(x)), ids, ordered=True)
         pos = jnp.arange(ids.shape[1], dtype=jnp.float32)
         return jnp.broadcast_to(((pos[:, None] + 1) * 0.5) * jax.nn.one_hot(2, K)[None],
                                 ids.shape + (K,))
 
     out = jax.jit(lambda key, l: masked_decode(key, fn, l, seq_len=10, steps=steps,
-                                               cond_scale=3.0, temperature=0.0))(
+                                               cond_scale=3.0, temperature=0.0, **kw))(
         jax.random.key(0), jnp.asarray(lengths))
     jax.effects_barrier()
+    return np.asarray(out), seen
+
+
+def test_masked_count_follows_schedule_and_remasks_least_confident():
+    lengths = np.array([7, 10, 3])
+    steps = 5
+    out, seen = _decode_recorded(lengths, steps)
     assert len(seen) == steps
     expected = _schedule(lengths, steps)
     for s, ids in enumerate(seen):
@@ -122,25 +125,7 @@ def test_masked_count_follows_schedule_and_remasks_least_confident():
         for b in range(3):
             np.testing.assert_array_equal(is_mask[b], np.arange(10) < expected[s, b])
         assert np.all(ids[:3][np.arange(10)[None] >= lengths[:, None]] == K + 1)
-    assert np.all(np.asarray(out)[np.arange(10)[None] < lengths[:, None]] == 2)
-
-
-def _masked_per_step(steps, lengths, **kw):
-    """The is-mask pattern of every step of a decode whose confidence rises with position."""
-    seen = []
-
-    def fn(ids, drop_cond):
-        jax.debug.callback(lambda x: seen.append(np.asarray(x)), ids, ordered=True)
-        pos = jnp.arange(ids.shape[1], dtype=jnp.float32)
-        return jnp.broadcast_to(((pos[:, None] + 1) * 0.5) * jax.nn.one_hot(2, K)[None],
-                                ids.shape + (K,))
-
-    b = len(lengths)
-    out = jax.jit(lambda key, l: masked_decode(key, fn, l, seq_len=10, steps=steps,
-                                               cond_scale=3.0, temperature=0.0, **kw))(
-        jax.random.key(0), jnp.asarray(lengths))
-    jax.effects_barrier()
-    return np.asarray(out), [ids[:b] == K for ids in seen]
+    assert np.all(out[np.arange(10)[None] < lengths[:, None]] == 2)
 
 
 def test_choice_temperature_randomises_which_tokens_are_kept():
@@ -149,8 +134,10 @@ def test_choice_temperature_randomises_which_tokens_are_kept():
     lengths = np.array([10, 10, 10, 10])
     steps = 4
     expected = _schedule(lengths, steps)
-    out0, plain = _masked_per_step(steps, lengths)
-    out1, noisy = _masked_per_step(steps, lengths, choice_temperature=50.0)
+    out0, seen0 = _decode_recorded(lengths, steps)
+    out1, seen1 = _decode_recorded(lengths, steps, choice_temperature=50.0)
+    plain = [ids[:4] == K for ids in seen0]
+    noisy = [ids[:4] == K for ids in seen1]
     prefix = [np.all(m == (np.arange(10)[None] < expected[s][:, None]))
               for s, m in enumerate(noisy)]
     for s in range(steps):
