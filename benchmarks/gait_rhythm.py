@@ -5,13 +5,14 @@ Run: `python benchmarks/gait_rhythm.py --run RUN --data D [--split val] [--seed 
 
 For every walk and run clip of the split (its first caption, its own length, at most 196
 frames) it measures four sources against the train split's gait references
-(`eval.run_eval.motion_check_references`, the bands `evaluate_run` uses): the ground truth;
-the tokenizer's reconstruction (`Pipeline.reconstruct`); the true base layer through the
-residual transformer (`Pipeline.residuals_from_base`: the masked transformer's part replaced
-by the ground truth's tokens); and generation from the caption. Per source and category: the
-gait pass rate and each criterion's, the median and 90th percentile of the stride-period CV (`period_cv`, how steady
-the rhythm is), and for the sources with codes the share of base-layer tokens equal to their
-predecessor and the longest run of one token (a held token is a held pose). `--plot` draws
+(`eval.run_eval.motion_check_references`, the bands `evaluate_run` uses): the ground truth; the
+tokenizer's reconstruction (`Pipeline.reconstruct`); the true base layer through the residual
+transformer (`Pipeline.residuals_from_base`: the masked transformer's part replaced by the
+ground truth's tokens); and generation from the caption. Per source and category: the gait pass
+rate and each criterion's, the median and 90th percentile of the stride-period CV (`period_cv`,
+how steady the rhythm is), and for the sources with codes the share of base-layer tokens equal
+to their predecessor and the longest run of one token (a held token is a held pose).
+`--plot` draws
 d(t) = h_L - h_R of the first runs: ground truth black, reconstruction blue, generated red.
 `--smoke` (CI) needs no run: the ground truth of a small fresh synthetic split against itself
 replayed alternately slower and faster (the stutter the steadiness criterion exists for).
