@@ -11,9 +11,8 @@ transformer (`Pipeline.residuals_from_base`: the masked transformer's part repla
 ground truth's tokens); and generation from the caption. Per source and category: the gait pass
 rate and each criterion's, the median and 90th percentile of the stride-period CV (`period_cv`,
 how steady the rhythm is), and for the sources with codes the share of base-layer tokens equal
-to their predecessor and the longest run of one token (a held token is a held pose).
-`--plot` draws
-d(t) = h_L - h_R of the first runs: ground truth black, reconstruction blue, generated red.
+to their predecessor and the longest run of one token (a held token is a held pose). `--plot`
+draws d(t) = h_L - h_R of the first runs: ground truth black, reconstruction blue, generated red.
 `--smoke` (CI) needs no run: the ground truth of a small fresh synthetic split against itself
 replayed alternately slower and faster (the stutter the steadiness criterion exists for).
 """
