@@ -50,7 +50,10 @@ from tcat2m_jax.nn.model_state import merge_model, split_model
 from tcat2m_jax.store.final import restore_final, save_final_state, write_final
 
 # Fields a resumed run may change (training longer is still exact: schedules use milestones).
-RESUMABLE_FIELDS = ("vq_train.num_steps", "transformer_train.num_steps")
+# What a resumed stage may change: how long it trains and what it keeps or logs on the way
+# (none of them changes a step's result).
+RESUMABLE_FIELDS = tuple(f"{section}.{field}" for section in ("vq_train", "transformer_train")
+                         for field in ("num_steps", "keep_checkpoints", "log_every"))
 # The config sections a stage's training reads.
 _TRANSFORMER_SECTIONS = ("data", "vq", "transformer", "transformer_train", "text")
 STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
@@ -149,7 +152,7 @@ def _stage_config_dict(workdir: Path, stage: str) -> tuple[dict[str, Any], Path]
 def check_stage_config(workdir: str | Path, stage: str, config: Config) -> None:
     """Before training `stage` ("vq", "mask", "res", "length") in `workdir`: `ValueError`
     naming the fields when the sections the stage depends on differ from those it was started
-    with (but the steps, `RESUMABLE_FIELDS`), or when a section that shapes the models differs
+    with (but the steps and the bookkeeping, `RESUMABLE_FIELDS`), or when a section that shapes the models differs
     from another trained stage's. Then records the config in `W/<stage>/config.json` and
     `W/config.json` (the run's config: the given one, with the tokenizer's own sections)."""
     workdir = Path(workdir)

@@ -93,9 +93,12 @@ def test_each_stage_checks_only_the_sections_it_depends_on(tmp_path):
     run_dir.check_stage_config(tmp_path, "res", res_cfg)
     assert json.loads((tmp_path / "res" / "config.json").read_text())[
         "transformer_train"]["lr_milestones"] == [77]
-    # A started stage resumes with its own settings only (more steps allowed).
+    # A started stage resumes with its own settings only (more steps, more checkpoints kept and
+    # another logging interval allowed).
     run_dir.check_stage_config(tmp_path, "mask", mask_cfg.replace(
-        transformer_train={"num_steps": 10}))
+        transformer_train={"num_steps": 10, "keep_checkpoints": 40, "log_every": 7}))
+    assert json.loads((tmp_path / "mask" / "config.json").read_text())[
+        "transformer_train"]["keep_checkpoints"] == 40
     with pytest.raises(ValueError, match=r"mask stage .* started with a different config "
                                          r"\(transformer_train.lr_milestones: saved \[123\], "
                                          r"given \[77\]\)"):
