@@ -12,6 +12,7 @@ import re
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
@@ -134,3 +135,18 @@ def test_quality_summary_compares_arms_against_the_seed_interval(bench):
     tau = rows["Kendall's tau (latents)"]
     assert tau["difference"] == pytest.approx(0.0) and tau["exceeds_interval"] is False
     assert rows["Phase accuracy (latents)"]["exceeds_interval"] is None  # no values
+
+
+def test_caption_ceiling_counts_ties_by_their_expected_share(bench):
+    """Row i's true score is scores[i, i]. Row 0: alone on top; row 1: one above and two tied
+    with it (ranks 2-4 in random order); row 2: three above."""
+    hits = bench("caption_ceiling").expected_hits
+    scores = np.array([[0.9, 0.1, 0.1, 0.1],
+                       [0.5, 0.2, 0.2, 0.2],
+                       [0.6, 0.6, 0.1, 0.6],
+                       [0.7, 0.7, 0.7, 0.7]])
+    out = hits(scores, 3)
+    np.testing.assert_allclose(out[0], [1, 1, 1])
+    np.testing.assert_allclose(out[1], [0, 1 / 3, 2 / 3])
+    np.testing.assert_allclose(out[2], [0, 0, 0])
+    np.testing.assert_allclose(out[3], [1 / 4, 2 / 4, 3 / 4])   # all four tied

@@ -13,13 +13,16 @@ becomes "right hand" because its attributes were mirrored with its joints.
 
 from __future__ import annotations
 
+import itertools
+from collections import Counter
 from typing import Any
 
 import numpy as np
 
 from tcat2m_jax.data.part_of_speech import lemmatize_noun, lemmatize_verb
 
-__all__ = ["TEMPLATES", "caption_lines", "format_line", "lemma_of", "parse_tokens"]
+__all__ = ["TEMPLATES", "caption_distribution", "caption_key", "caption_lines", "format_line",
+           "lemma_of", "parse_tokens"]
 
 _SUBJECTS = (
     "a/DET person/NOUN", "someone/PRON", "a/DET man/NOUN", "a/DET woman/NOUN",
@@ -252,3 +255,42 @@ def caption_lines(rng: np.random.Generator, category: str, attributes: dict[str,
         if len(lines) == num:
             break
     return lines
+
+
+# The pronouns that agree with the subject: like the subject, independent of the clip.
+_NEUTRAL = {"his": "their", "her": "their", "himself": "themselves", "herself": "themselves"}
+
+
+def caption_key(line: str) -> str:
+    """What of a caption line depends on its clip: its words after the subject, lower case,
+    pronouns made neutral, no final period ("a man waves his hand." -> "waves their hand")."""
+    words = line.split("#")[0].rstrip(".").lower().split()
+    for subj in _SUBJECTS:
+        head = [w.rsplit("/", 1)[0] for w in subj.split()]
+        if words[: len(head)] == head:
+            words = words[len(head):]
+            break
+    return " ".join(_NEUTRAL.get(w, w) for w in words)
+
+
+def caption_distribution(category: str, attributes: dict[str, Any]) -> dict[str, float]:
+    """The exact probability of each `caption_key` that one caption of a clip with these
+    attributes takes: a template uniformly at random, each slot's phrase uniformly at random
+    (`caption_lines`' draws, without its one-caption-per-template preference among a clip's
+    lines). What an evaluator that knew everything a clip's captions depend on would rank by
+    (benchmarks/caption_ceiling.py)."""
+    if category not in TEMPLATES:
+        raise ValueError(f"category: expected one of {tuple(TEMPLATES)}, got {category!r}")
+    opts = {k: v for k, v in _slot_options(category, attributes).items() if k != "subj"}
+    templates = TEMPLATES[category]
+    probs: Counter = Counter()
+    for template in templates:
+        pieces = template.split()[1:]  # "{subj}" first in every template
+        slots = [p[1:-1] for p in pieces if p.startswith("{")]
+        combos = list(itertools.product(*(opts[slot] for slot in slots)))
+        for combo in combos:
+            chosen = iter(combo)
+            tokens = " ".join(next(chosen) if p.startswith("{") else p for p in pieces).split()
+            sentence = " ".join(t.rsplit("/", 1)[0] for t in tokens)
+            probs[caption_key(sentence)] += 1 / (len(templates) * len(combos))
+    return dict(probs)

@@ -52,7 +52,7 @@ from tcat2m_jax.data.synth_captions import caption_lines
 from tcat2m_jax.data.synth_motions import CATEGORIES, CYCLIC_PHASE, generate_clip, to_kit
 
 __all__ = ["MAX_CLIPS_PER_CATEGORY", "SPLIT_FRACTIONS", "estimated_bytes", "normalization_stats",
-           "write_synthetic_dataset"]
+           "regenerate_attributes", "write_synthetic_dataset"]
 
 # Every clip's features stay in memory until Mean/Std are computed (about 0.1 MB each): 2000
 # clips per action (24,000 clips, above HumanML3D's 14,616) is about 3 GB of memory and 3.5 GB of
@@ -202,6 +202,54 @@ def _prepare_out_dir(out: Path, overwrite: bool) -> None:
         (out / sub).mkdir(parents=True, exist_ok=True)
 
 
+def _clip_plan(seed: int, categories: Sequence[str], clips_per_category: int):
+    """(clip id, category, index within the category) of every clip, in writing order; the
+    ids are a seeded permutation, so they do not reveal the categories."""
+    total = len(categories) * clips_per_category
+    order = np.random.default_rng([seed, 0]).permutation(total)
+    for k in range(total):
+        ci, i = divmod(k, clips_per_category)
+        yield f"{int(order[k]):06d}", categories[ci], i
+
+
+def _clip_rng(seed: int, category: str, i: int, attempt: int) -> np.random.Generator:
+    return np.random.default_rng([seed, 1 + CATEGORIES.index(category), i, attempt])
+
+
+def regenerate_attributes(data_dir, ids: Sequence[str], *, seed: int, clips_per_category: int,
+                          categories: Sequence[str] = CATEGORIES, fps: float = 20.0
+                          ) -> dict[str, tuple[str, dict]]:
+    """id -> (category, caption attributes) of clips `ids` of the synthetic dataset at
+    `data_dir`, drawn again from the seed and sizes it was written with (`tcat2m data synth
+    --seed --clips-per-category`; README.txt states both). Each clip's captions are drawn again
+    too and their sentences must equal its `texts/ID.txt`'s (the POS lemmas may come from an
+    older lemmatiser): ValueError naming the clip when they differ (another seed, size or
+    generator version)."""
+    data_dir = Path(data_dir)
+    wanted = set(ids)
+    out: dict[str, tuple[str, dict]] = {}
+    for clip_id, cat, i in _clip_plan(seed, categories, clips_per_category):
+        if clip_id not in wanted:
+            continue
+        saved = (data_dir / "texts" / f"{clip_id}.txt").read_text().splitlines()
+        for attempt in range(_MAX_ATTEMPTS):
+            rng = _clip_rng(seed, cat, i, attempt)
+            clip = generate_clip(rng, cat, fps=fps)
+            drawn = caption_lines(rng, cat, clip.attributes, num=3)
+            if [x.split("#")[0] for x in drawn] == [x.split("#")[0] for x in saved]:
+                out[clip_id] = (cat, clip.attributes)
+                break
+        else:
+            raise ValueError(f"{data_dir / 'texts' / (clip_id + '.txt')}: not the captions of "
+                             f"clip {clip_id} drawn with seed={seed}, clips_per_category="
+                             f"{clips_per_category}, categories={list(categories)}")
+    missing = sorted(wanted - set(out))
+    if missing:
+        raise ValueError(f"ids: {missing[:5]} are not clips of a {len(categories)} x "
+                         f"{clips_per_category} synthetic dataset")
+    return out
+
+
 def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int = 0,
                             categories: Sequence[str] = CATEGORIES,
                             dataset: Literal["humanml3d", "kit"] = "humanml3d",
@@ -235,19 +283,13 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
     _prepare_out_dir(out, overwrite)
     extract, recover = _feature_fns(dataset)
 
-    total = len(categories) * clips_per_category
-    order = np.random.default_rng([seed, 0]).permutation(total)  # ids do not reveal categories
     ids_by_category: dict[str, list[str]] = {c: [] for c in categories}
     category_of: dict[str, str] = {}
     features_of: dict[str, np.ndarray] = {}
     frames = 0
-    for k, (ci, i) in enumerate((ci, i) for ci in range(len(categories))
-                                for i in range(clips_per_category)):
-        cat = categories[ci]
-        cat_index = CATEGORIES.index(cat)
-        clip_id = f"{int(order[k]):06d}"
+    for clip_id, cat, i in _clip_plan(seed, categories, clips_per_category):
         for attempt in range(_MAX_ATTEMPTS):
-            rng = np.random.default_rng([seed, 1 + cat_index, i, attempt])
+            rng = _clip_rng(seed, cat, i, attempt)
             clip = generate_clip(rng, cat, fps=fps)
             source = clip.joints if dataset == "humanml3d" else to_kit(clip.joints)
             feats, joints = _features_and_joints(source, extract, recover)
@@ -285,7 +327,7 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
     return {
         "path": str(out),
         "dataset": dataset,
-        "clips": total,
+        "clips": len(category_of),
         "frames": frames,
         "categories": list(categories),
         "clips_per_category": clips_per_category,

@@ -175,6 +175,34 @@ def test_captions_follow_the_attributes():
         synth_captions.caption_lines(rng, "moonwalk", {})
 
 
+@pytest.mark.parametrize("category", CATEGORIES)
+def test_caption_distribution_is_a_distribution_over_what_caption_lines_draws(category):
+    """Exact: sums to 1; every drawn caption has its probability > 0; the share of 3000 draws
+    that take the most likely caption is within 4.5 standard errors of its probability."""
+    rng = np.random.default_rng(7)
+    for seed in range(3):
+        attrs = _clip(category, seed).attributes
+        dist = synth_captions.caption_distribution(category, attrs)
+        assert abs(sum(dist.values()) - 1.0) < 1e-9
+        drawn = [synth_captions.caption_key(line) for _ in range(1000)
+                 for line in synth_captions.caption_lines(rng, category, attrs, num=1)]
+        assert all(dist.get(k, 0.0) > 0 for k in drawn)
+        top, p = max(dist.items(), key=lambda kv: kv[1])
+        share = np.mean([k == top for k in drawn])
+        assert abs(share - p) <= 4.5 * np.sqrt(p * (1 - p) / len(drawn)), (top, share, p)
+
+
+def test_caption_key_keeps_what_the_clip_decides():
+    key = synth_captions.caption_key
+    assert key("a man waves his left hand.#a/DET man/NOUN#0.0#0.0") == "waves their left hand"
+    assert key("Someone runs fast#x#0.0#0.0") == key("the man runs fast.") == "runs fast"
+    dist = synth_captions.caption_distribution("wave", {"side": "left"})
+    assert dist["waves their left hand in the air"] > 0
+    assert not any("right" in k for k in dist)
+    with pytest.raises(ValueError, match="category: expected one of"):
+        synth_captions.caption_distribution("moonwalk", {})
+
+
 # ---------------------------------------------------------------------------------------------
 # The written dataset (through the CLI)
 
@@ -324,6 +352,25 @@ def test_writing_is_deterministic_and_replaces_an_earlier_dataset_when_asked(tmp
     assert files == files_b  # the 3-per-category leftovers are gone
     for rel in files:
         assert (tmp_path / "a" / rel).read_bytes() == (tmp_path / "b" / rel).read_bytes(), rel
+
+
+def test_attributes_are_drawn_again_from_the_seed_and_checked_against_the_captions(dataset):
+    """The caption attributes of a written clip, from its seed and size alone; another seed's
+    captions do not match and the file is named."""
+    from tcat2m_jax.data.synthetic import regenerate_attributes
+
+    ids = (dataset / "all.txt").read_text().split()
+    got = regenerate_attributes(dataset, ids, seed=3, clips_per_category=2)
+    categories = json.loads((dataset / "synth_categories.json").read_text())
+    assert sorted(got) == sorted(ids) and all(got[i][0] == categories[i] for i in ids)
+    for i in ids:
+        dist = synth_captions.caption_distribution(*got[i])
+        for line in (dataset / "texts" / f"{i}.txt").read_text().splitlines():
+            assert dist[synth_captions.caption_key(line)] > 0
+    with pytest.raises(ValueError, match=r"texts/\d{6}\.txt: not the captions of clip"):
+        regenerate_attributes(dataset, ids, seed=4, clips_per_category=2)
+    with pytest.raises(ValueError, match="are not clips of a 12 x 2 synthetic dataset"):
+        regenerate_attributes(dataset, ["999999"], seed=3, clips_per_category=2)
 
 
 def test_bad_arguments_give_clear_errors(tmp_path, capsys):
