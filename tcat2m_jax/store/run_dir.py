@@ -153,8 +153,9 @@ def check_stage_config(workdir: str | Path, stage: str, config: Config) -> None:
     """Before training `stage` ("vq", "mask", "res", "length") in `workdir`: `ValueError`
     naming the fields when the sections the stage depends on differ from those it was started
     with (but the steps and the bookkeeping, `RESUMABLE_FIELDS`), or when a section that shapes
-    the models differs from another trained stage's. Then records the config in `W/<stage>/config.json` and
-    `W/config.json` (the run's config: the given one, with the tokenizer's own sections)."""
+    the models differs from another trained stage's. Then records the config in
+    `W/<stage>/config.json` and `W/config.json` (the run's config: the given one, with the
+    tokenizer's own sections)."""
     workdir = Path(workdir)
     if stage not in STAGE_SECTIONS:
         raise ValueError(f"stage: expected one of {sorted(STAGE_SECTIONS)}, got {stage!r}")
