@@ -45,10 +45,11 @@ def get_config() -> Config:
                                                  checkpoint_every=1000, eval_every=1000),
         # Guidance 2 instead of 4: chosen on the val split (benchmarks/quality.py
         # --sweep-sampling): FID 0.034 against 0.238, walks passing the gait check 0.47 against
-        # 0.41, top-3 the same. Choice temperature 2 (MaskGIT's re-masking noise; MoMask has
-        # none): FID 0.016 against 0.026 on val with the 15000-step masked transformer, top-3
-        # and the gait checks the same within their intervals (docs/quality.md).
-        generation=GenerationConfig(cond_scale=2.0, choice_temperature=2.0),
+        # 0.41, top-3 the same. Choice temperature 0 (MoMask's re-masking rule): with the
+        # shipped recipe's 30000-step masked transformer, walks passing on val 0.28 against 0.19
+        # at MaskGIT's noise of 2 (FID 0.009 against 0.007; at 15000 steps the noise had lowered
+        # FID 0.026 -> 0.016; docs/quality.md).
+        generation=GenerationConfig(cond_scale=2.0, choice_temperature=0.0),
         evaluator=EvaluatorConfig(dim_text_hidden=256, dim_motion_hidden=256,
                                   dim_movement_enc_hidden=256, dim_movement_latent=256,
                                   dim_coemb_hidden=256, movement_steps=1500, num_steps=3000,
