@@ -181,6 +181,7 @@ class VQTrainConfig:
     grad_clip_norm: float | None = None
     recon_weight: float = 1.0
     ric_weight: float = 0.5
+    root_weight: float = 0.0  # ours (ops/losses.py root_drift); the official code has none
     commit_weight: float = 0.02
     tcc_weight: float = 0.1
     seed: int = 0
@@ -194,7 +195,8 @@ class VQTrainConfig:
         _check(self.batch_size >= 1, "vq_train", "batch_size", ">= 1", self.batch_size)
         _check(self.num_steps >= 1, "vq_train", "num_steps", ">= 1", self.num_steps)
         check_optimizer_fields(self, "vq_train")
-        for name in ("recon_weight", "ric_weight", "commit_weight", "tcc_weight"):
+        for name in ("recon_weight", "ric_weight", "root_weight", "commit_weight",
+                     "tcc_weight"):
             _check(getattr(self, name) >= 0, "vq_train", name, ">= 0", getattr(self, name))
         for name in ("log_every", "checkpoint_every", "eval_every", "eval_windows",
                      "keep_checkpoints"):

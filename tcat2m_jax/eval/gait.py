@@ -101,7 +101,7 @@ def _check_joints(joints: np.ndarray, feet) -> np.ndarray:
 def gait_measures(joints, *, fps: float, feet=HUMANML3D_FEET, root: int = 0) -> GaitMeasures:
     """The four gait measures of one motion `joints [T, J, 3]` (see the module docstring)."""
     joints = _check_joints(joints, feet)
-    h_l, h_r = foot_heights(joints, feet=feet)
+    h_l, h_r = _foot_heights(joints, feet)
     d = h_l - h_r
     lift = float(d.std())
     a, b = h_l - h_l.mean(), h_r - h_r.mean()
@@ -132,7 +132,11 @@ def gait_measures(joints, *, fps: float, feet=HUMANML3D_FEET, root: int = 0) -> 
 def foot_heights(joints, *, feet=HUMANML3D_FEET) -> tuple[np.ndarray, np.ndarray]:
     """(h_L [T], h_R [T]): each foot's height, the lower of its ankle and toe joints, of
     `joints [T, J, 3]` (y up); their difference is the d(t) of the gait measures."""
-    joints = _check_joints(joints, feet)
+    return _foot_heights(_check_joints(joints, feet), feet)
+
+
+def _foot_heights(joints: np.ndarray, feet) -> tuple[np.ndarray, np.ndarray]:
+    """`foot_heights` of joints already checked by `_check_joints`."""
     h_l, h_r = (joints[:, list(f), 1].min(axis=1) for f in feet)
     return h_l, h_r
 

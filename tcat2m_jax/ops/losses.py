@@ -1,6 +1,12 @@
 """Reconstruction losses of the TCaS-VQ-VAE (pure; docs/design.md section 3).
 
     L_rec = smooth_l1(m, KCB(m_hat)) + ric_weight * smooth_l1 on the ric slice [4 : 4+3(J-1)]
+          + root_weight * root_drift(m, KCB(m_hat))                         (ours; 0 = official)
+
+`root_drift` is the smooth-L1 between the running sums over time of the root's velocity channels
+`[0:3]` (rotation velocity, linear velocity x/z): the recovered trajectory integrates them, so a
+small per-frame error in them turns into heading and position drift that grows with the clip
+(docs/quality.md, "The tokenizer's global error"). Not in the official code.
 
 The official code (MoMask `ReConsLoss`, used by Giat995/TCA-T2M; read for facts) uses
 `torch.nn.SmoothL1Loss()` (beta 1, mean over all elements) on the whole feature vector and
@@ -43,13 +49,36 @@ def _masked_mean(values: Float[Array, "B T C"], mask: Bool[Array, "B T"] | None
     return jnp.sum(values * w) / denom
 
 
+ROOT_VELOCITY = slice(0, 3)  # root rotation velocity, root linear velocity x/z
+
+
+def root_drift(pred: Float[ArrayLike, "B T F"], target: Float[ArrayLike, "B T F"], *,
+               beta: float = 1.0, mask: Bool[ArrayLike, "B T"] | None = None
+               ) -> Float[Array, ""]:
+    """Smooth-L1 between `cumsum_t` of the root velocity channels `[0:3]` of `pred` and
+    `target` (normalised features), the mean over valid frames and the 3 channels. `mask [B, T]`
+    (True = valid frame): frames past it add nothing to the running sums."""
+    pred, target = jnp.asarray(pred), jnp.asarray(target)
+    d = pred[..., ROOT_VELOCITY] - target[..., ROOT_VELOCITY]              # [B, T, 3]
+    if mask is not None:
+        mask = jnp.asarray(mask)
+        if mask.shape != d.shape[:2]:
+            raise ValueError(f"mask: expected [B, T] = {tuple(d.shape[:2])}, "
+                             f"got {tuple(mask.shape)}")
+        d = d * mask.astype(d.dtype)[..., None]
+    drift = jnp.cumsum(d, axis=1)
+    return _masked_mean(smooth_l1(drift, jnp.zeros_like(drift), beta=beta), mask)
+
+
 def reconstruction_loss(pred: Float[Array, "B T F"], target: Float[Array, "B T F"], *,
-                        joints_num: int, ric_weight: float = 0.5, beta: float = 1.0,
-                        mask: Bool[Array, "B T"] | None = None) -> dict[str, Float[Array, ""]]:
+                        joints_num: int, ric_weight: float = 0.5, root_weight: float = 0.0,
+                        beta: float = 1.0, mask: Bool[Array, "B T"] | None = None
+                        ) -> dict[str, Float[Array, ""]]:
     """Smooth-L1 reconstruction terms, each the mean over valid frames and features.
 
-    Returns `{"recon", "ric", "total"}` with `total = recon + ric_weight * ric`. `mask [B, T]`
-    (True = valid frame) excludes padding; without it every frame counts (official).
+    Returns `{"recon", "ric", "root", "total"}` with `total = recon + ric_weight * ric +
+    root_weight * root` (`root`: `root_drift`). `mask [B, T]` (True = valid frame) excludes
+    padding; without it every frame counts (official).
     """
     if pred.ndim != 3 or pred.shape[-1] != 12 * joints_num - 1:
         raise ValueError(f"pred: expected [B, T, {12 * joints_num - 1}] for joints_num="
@@ -57,4 +86,6 @@ def reconstruction_loss(pred: Float[Array, "B T F"], target: Float[Array, "B T F
     per = smooth_l1(pred, target, beta=beta)
     recon = _masked_mean(per, mask)
     ric = _masked_mean(per[..., ric_slice(joints_num)], mask)
-    return {"recon": recon, "ric": ric, "total": recon + ric_weight * ric}
+    root = root_drift(pred, target, beta=beta, mask=mask)
+    return {"recon": recon, "ric": ric, "root": root,
+            "total": recon + ric_weight * ric + root_weight * root}

@@ -2,6 +2,7 @@
 
     loss = recon_weight  * smooth_l1(m, KCB(m_hat))                       (after KCB)
          + ric_weight    * smooth_l1 on the ric slice [4 : 4 + 3 (J - 1)]
+         + root_weight   * root drift: smooth_l1 of the running sums of the root velocities
          + commit_weight * commitment (mean over active RVQ layers)
          + tcc_weight    * TCC alignment loss of the encoder latents over the batch's cycles
 
@@ -45,6 +46,7 @@ class LossWeights:
 
     recon_weight: float
     ric_weight: float
+    root_weight: float
     commit_weight: float
     tcc_weight: float
 
@@ -52,6 +54,7 @@ class LossWeights:
     def of(cls, config: Config) -> LossWeights:
         tr = config.vq_train
         return cls(recon_weight=tr.recon_weight, ric_weight=tr.ric_weight,
+                   root_weight=tr.root_weight,
                    commit_weight=tr.commit_weight, tcc_weight=tr.tcc_weight)
 
 
@@ -72,12 +75,14 @@ def vq_loss(params, model_state, codebooks, motion, cycles, keys, num_active, *,
     out = model(motion, codebooks, key=keys["quantize"], train=True, num_active=num_active)
     rec = losses.reconstruction_loss(out["recon"], motion, joints_num=joints_num,
                                      ric_weight=tr.ric_weight)
-    terms = {"recon": rec["recon"], "ric": rec["ric"], "commit": out["commit_loss"]}
+    terms = {"recon": rec["recon"], "ric": rec["ric"], "root": rec["root"],
+             "commit": out["commit_loss"]}
     if tr.tcc_weight > 0:
         terms["tcc"] = alignment_loss(out["tcc_embs"], cycles, tcc)  # TCCConfig is a TCCLoss
     else:
         terms["tcc"] = jnp.zeros((), jnp.float32)
     total = (tr.recon_weight * terms["recon"] + tr.ric_weight * terms["ric"]
+             + tr.root_weight * terms["root"]
              + tr.commit_weight * terms["commit"] + tr.tcc_weight * terms["tcc"])
     aux = {"terms": terms, "codebook_state": out["codebook_state"],
            "perplexity": out["perplexity"], "code_counts": out["code_counts"]}

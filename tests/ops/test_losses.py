@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from tcat2m_jax.ops.losses import reconstruction_loss, ric_slice, smooth_l1
+from tcat2m_jax.ops.losses import reconstruction_loss, ric_slice, root_drift, smooth_l1
 
 
 def _np_smooth_l1(d, beta=1.0):
@@ -56,6 +56,31 @@ def test_mask_ignores_padded_frames():
     np.testing.assert_allclose(a["total"], b["total"], rtol=1e-6)
     per = _np_smooth_l1(np.asarray(x) - np.asarray(y))
     np.testing.assert_allclose(a["recon"], per[np.asarray(mask)].mean(), rtol=1e-5)
+
+
+def test_root_drift_is_the_error_of_the_running_sums():
+    x = jax.random.normal(jax.random.key(6), (2, 6, 263))
+    y = jax.random.normal(jax.random.key(7), (2, 6, 263))
+    d = np.cumsum(np.asarray(x, np.float64)[..., :3] - np.asarray(y, np.float64)[..., :3], 1)
+    np.testing.assert_allclose(jax.jit(root_drift)(x, y), _np_smooth_l1(d).mean(), rtol=1e-5)
+    # A constant bias b on the rotation velocity drifts b * t: what a per-frame loss weighs
+    # the same as zero-mean noise of the same size weighs more with every frame.
+    bias = y.at[..., 0].add(0.1)
+    t = np.arange(1, 7)
+    np.testing.assert_allclose(root_drift(bias, y), _np_smooth_l1(0.1 * t).sum() / 18, rtol=1e-5)
+    flip = y.at[..., 0].add(0.1 * (-1.0) ** jnp.arange(6)[None, :])
+    assert root_drift(flip, y) < root_drift(bias, y) / 5
+    # Only channels 0:3 count; padded frames add nothing to the sums.
+    np.testing.assert_allclose(root_drift(x.at[..., 3:].add(5.0), x), 0.0, atol=1e-7)
+    mask = jnp.array([[True] * 4 + [False] * 2, [True] * 6])
+    np.testing.assert_allclose(root_drift(x.at[0, 4:].add(7.0), y, mask=mask),
+                               root_drift(x, y, mask=mask), rtol=1e-6)
+    with jax.enable_x64(True):
+        a = jax.random.normal(jax.random.key(8), (1, 5, 263), jnp.float64) * 0.2
+        check_grads(lambda a: root_drift(a, jnp.zeros_like(a)), (a,), order=2, modes=("rev",))
+    out = reconstruction_loss(x, y, joints_num=22, root_weight=0.3)
+    np.testing.assert_allclose(out["total"], out["recon"] + 0.5 * out["ric"] + 0.3 * out["root"],
+                               rtol=1e-6)
 
 
 @pytest.mark.usefixtures("unchecked_shapes")  # the function's own ValueErrors

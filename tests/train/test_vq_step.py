@@ -21,7 +21,7 @@ from _micro import micro_config, random_batch  # noqa: E402
 
 @pytest.fixture(scope="module")
 def two_steps():
-    config = micro_config(use_kcb=False)
+    config = micro_config(use_kcb=False, root_weight=0.05)  # every term of the loss on
     model_def, state = init_vq_state(build_tokenizer(config), config)
     params0 = jax.tree.map(np.asarray, state.params)
     step = make_vq_step(model_def, config)
@@ -40,10 +40,11 @@ def test_loss_is_the_weighted_sum_of_its_terms(two_steps):
     tr = config.vq_train
     for m in (m1, m2):
         want = (tr.recon_weight * m["recon"] + tr.ric_weight * m["ric"]
+                + tr.root_weight * m["root"]
                 + tr.commit_weight * m["commit"] + tr.tcc_weight * m["tcc"])
         np.testing.assert_allclose(m["loss"], want, rtol=1e-5)
         assert all(np.isfinite(v) for v in m.values())
-        assert m["tcc"] > 0 and m["recon"] > 0
+        assert m["tcc"] > 0 and m["recon"] > 0 and m["root"] > 0
         assert 1 <= m["num_active"] <= config.vq.num_quantizers
 
 
