@@ -141,6 +141,9 @@ class VQConfig:
     kcb_heads: int = 8
     kcb_ff_dim: int = 2048  # PyTorch nn.TransformerDecoderLayer default
     kcb_dropout: float = 0.1
+    # Ours: the KCB refines a clip longer than data.window_size in overlapping windows of that
+    # length, as it trains (nn/kcb.py); False: the whole clip at once.
+    kcb_windowed: bool = True
     # Official-code behaviours (docs/design.md section 6), off by default.
     official_tcc_on_residual: bool = False  # TCC sees z_e - z_q instead of z_e
     official_tcc_channels_as_time: bool = False  # TCC aligns channels, time as embedding

@@ -20,6 +20,15 @@ Two switches (VQConfig):
 - `official_kcb_batch_attention`: the official `nn.TransformerDecoder` is sequence-first but is
   fed (B, T, C), so attention runs over the batch axis (each frame attends to the same frame of
   the other clips). We reproduce it by transposing to [T, B, D] around the layers.
+
+Ours (`vq.kcb_windowed`, on by default): a clip longer than `data.window_size` frames is
+refined in overlapping windows of that length (`window_starts`: half a window apart), each with
+its own contact features, and the windows' outputs blended with triangular weights. The block
+trains on such windows: their forward kinematics start at the window's first frame, so the foot
+positions it reads stay within a window's travel, and its attention spans one window. On a whole
+clip both are inputs it never saw (a run's feet end metres away; measured on the quality config's
+tokenizer, docs/quality.md "The tokenizer on whole clips"). A clip no longer than the window is
+refined whole, so training is unchanged.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import nnx
 
 from tcat2m_jax.motion import get_skeleton, recover_from_ric
@@ -115,13 +125,33 @@ def torch_linear(in_dim: int, out_dim: int, *, rngs: nnx.Rngs) -> Linear:
     return Linear(in_dim, out_dim, kernel_init=init, bias_init=init, rngs=rngs)
 
 
+def window_starts(frames: int, window: int) -> tuple[int, ...]:
+    """First frames of the overlapping windows that cover `frames` (> `window`) frames: every
+    `window // 2` frames, the last window ending at the clip's end."""
+    if not 1 <= window < frames:
+        raise ValueError(f"window: expected in [1, {frames}) frames, got {window}")
+    hop = max(window // 2, 1)
+    starts = list(range(0, frames - window + 1, hop))
+    if starts[-1] != frames - window:
+        starts.append(frames - window)
+    return tuple(starts)
+
+
+def blend_weights(window: int) -> np.ndarray:
+    """`[window]` triangular weights (1 at both ends, largest in the middle): each frame's
+    output comes mostly from the windows it is central in."""
+    i = np.arange(window)
+    return np.minimum(i + 1, window - i).astype(np.float32)
+
+
 class KinematicConstraintBlock(nnx.Module):
     """Refines decoded motion [B, T, F] -> [B, T, F] from its foot-contact features."""
 
     def __init__(self, feature_dim: int, joints_num: int, code_dim: int, *, num_layers: int = 6,
                  num_heads: int = 8, ff_dim: int = 2048, dropout: float = 0.1,
                  official_normalized: bool = False, official_batch_attention: bool = False,
-                 dataset: str = "humanml3d", fps: float = 20.0, rngs: nnx.Rngs):
+                 window: int | None = None, dataset: str = "humanml3d",
+                 fps: float = 20.0, rngs: nnx.Rngs):
         if feature_dim != 12 * joints_num - 1:
             raise ValueError(f"feature_dim: expected 12*joints_num-1 = {12 * joints_num - 1}, "
                              f"got {feature_dim}")
@@ -129,6 +159,8 @@ class KinematicConstraintBlock(nnx.Module):
         self.joints_num = joints_num
         self.official_normalized = official_normalized
         self.official_batch_attention = official_batch_attention
+        # Longer clips are refined in overlapping windows of this many frames; None: whole.
+        self.window = None if official_batch_attention else window
         self.thresholds = (OFFICIAL_THRESHOLDS if official_normalized
                            else physical_thresholds(dataset, fps))
         self.input_projection = torch_linear(feature_dim, code_dim, rngs=rngs)
@@ -152,6 +184,24 @@ class KinematicConstraintBlock(nnx.Module):
         if motion.ndim != 3 or motion.shape[-1] != self.feature_dim:
             raise ValueError(f"motion: expected [B, T, {self.feature_dim}], "
                              f"got shape {tuple(motion.shape)}")
+        b, t, f = motion.shape
+        if self.window is None or t <= self.window:
+            return self._refine(motion, mean, std)
+        w = self.window
+        starts = window_starts(t, w)
+        windows = jnp.concatenate([motion[:, s:s + w] for s in starts], axis=0)  # [n B, W, F]
+        refined = self._refine(windows, mean, std).reshape(len(starts), b, w, f)
+        weight = blend_weights(w)
+        total = jnp.zeros_like(motion)
+        norm = np.zeros(t, np.float32)
+        for k, s in enumerate(starts):
+            total = total.at[:, s:s + w].add(refined[k] * weight[None, :, None])
+            norm[s:s + w] += weight
+        return total / jnp.asarray(norm)[None, :, None]
+
+    def _refine(self, motion: jax.Array, mean: jax.Array | None, std: jax.Array | None
+                ) -> jax.Array:
+        """The block on `motion [B, T, F]` whole."""
         # Gradients flow through the contact features (the official code has no no_grad).
         contacts = self.conditions(motion, mean, std)  # [B, T, 48]
         h = self.input_projection(motion)

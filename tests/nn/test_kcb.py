@@ -16,8 +16,10 @@ from flax import nnx
 from tcat2m_jax.nn.kcb import (
     OFFICIAL_THRESHOLDS,
     KinematicConstraintBlock,
+    blend_weights,
     contact_features,
     physical_thresholds,
+    window_starts,
 )
 
 TOL = 1e-5
@@ -70,6 +72,47 @@ def test_batch_attention_switch():
         # Within-clip attention: a clip's output does not depend on the rest of the batch;
         # official batch-axis attention: it does.
         assert np.allclose(y0[0], y[0], atol=1e-5) == (not official)
+
+
+def test_window_starts_cover_the_clip_half_a_window_apart():
+    assert window_starts(196, 64) == (0, 32, 64, 96, 128, 132)
+    assert window_starts(96, 64) == (0, 32)
+    assert window_starts(65, 64) == (0, 1)
+    for t in (65, 100, 196):
+        covered = np.zeros(t, int)
+        for s in window_starts(t, 64):
+            covered[s:s + 64] += 1
+        assert covered.min() >= 1 and window_starts(t, 64)[-1] == t - 64
+    with pytest.raises(ValueError, match=r"window: expected in \[1, 64\) frames, got 64"):
+        window_starts(64, 64)
+    w = blend_weights(8)
+    assert w.tolist() == [1, 2, 3, 4, 4, 3, 2, 1]
+
+
+def test_windowed_block_blends_the_windows_it_trains_on():
+    x = jax.random.normal(jax.random.key(1), (2, 40, 263)) * 0.3
+    whole = _tiny()
+    whole.eval()
+    windowed = _tiny(window=16)
+    windowed.eval()
+    fn = nnx.jit(lambda m, x: m(x))
+    # No longer than the window: the whole clip at once, as in training.
+    np.testing.assert_allclose(fn(windowed, x[:, :16]), fn(whole, x[:, :16]), atol=1e-6)
+    # Longer: the blend of the block on each window alone (an independent reference).
+    starts = window_starts(40, 16)
+    w = np.asarray(blend_weights(16), np.float64)
+    num, den = np.zeros((2, 40, 263)), np.zeros(40)
+    for s in starts:
+        num[:, s:s + 16] += np.asarray(fn(whole, x[:, s:s + 16]), np.float64) * w[None, :, None]
+        den[s:s + 16] += w
+    y = np.asarray(fn(windowed, x))
+    np.testing.assert_allclose(y, num / den[None, :, None], atol=1e-5)
+    # Local: the first frames do not see the end of the clip; whole-clip attention does.
+    x2 = x.at[:, 32:].add(1.0)
+    np.testing.assert_allclose(fn(windowed, x2)[:, :8], y[:, :8], atol=1e-6)
+    assert not np.allclose(fn(whole, x2)[:, :8], fn(whole, x)[:, :8], atol=1e-4)
+    # The official batch-axis attention has no time window.
+    assert _tiny(window=16, official_batch_attention=True).window is None
 
 
 def test_bad_input():

@@ -183,3 +183,9 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match=r"mean: expected shape \(263,\)"):
         RVQVAE(VQConfig(width=8, code_dim=8, use_kcb=False), DataConfig(), rngs=nnx.Rngs(0),
                mean=np.zeros(251))
+
+
+def test_kcb_window_is_the_training_window():
+    assert _tiny_model().kcb.window == DataConfig().window_size
+    assert _tiny_model(kcb_windowed=False).kcb.window is None
+    assert _tiny_model(official_kcb_batch_attention=True).kcb.window is None
