@@ -150,3 +150,14 @@ def test_caption_ceiling_counts_ties_by_their_expected_share(bench):
     np.testing.assert_allclose(out[1], [0, 1 / 3, 2 / 3])
     np.testing.assert_allclose(out[2], [0, 0, 0])
     np.testing.assert_allclose(out[3], [1 / 4, 2 / 4, 3 / 4])   # all four tied
+
+
+def test_whole_clip_error_separates_the_trajectory_from_the_pose(bench):
+    wce = bench("whole_clip_error")
+    rng = np.random.default_rng(0)
+    gt = rng.normal(size=(10, 22, 3))
+    assert wce.errors_mm(gt, gt) == (0.0, 0.0)
+    # A root path 0.1 m off everywhere: no pose error, 100 mm global.
+    aligned, global_ = wce.errors_mm(gt + np.array([0.1, 0.0, 0.0]), gt)
+    assert aligned == pytest.approx(0.0, abs=1e-9) and global_ == pytest.approx(100.0)
+    assert wce.ROOT_CHANNELS["gt_root"] == slice(0, 3)
