@@ -29,6 +29,7 @@ from pathlib import Path
 import _common
 import jax.numpy as jnp
 import numpy as np
+from flax import nnx
 
 from tcat2m_jax import fs
 from tcat2m_jax.config import load_config
@@ -46,16 +47,17 @@ ROOT_CHANNELS = {"gt_rotation": slice(0, 1), "gt_velocity": slice(1, 3), "gt_roo
 def decodings(model, books, x: np.ndarray) -> dict[str, np.ndarray]:
     """x [T, F] normalised with the tokenizer's stats -> {name: reconstruction [T, F], same
     space}: the codes of the whole clip through the decoder, then the KCB windowed and whole."""
-    codes = model.tokenize(jnp.asarray(x)[None], books)
+    return {k: np.asarray(v[0]) for k, v in _decodings(model, books, jnp.asarray(x)[None]).items()}
+
+
+@nnx.jit
+def _decodings(model, books, x):
+    codes = model.tokenize(x, books)
     decoded = model.decoder(codes_to_latent(codes, books))
     out = {"windowed": model.refine(decoded)}
     if model.kcb is not None:
-        window, model.kcb.window = model.kcb.window, None
-        try:
-            out["kcb_whole"] = model.refine(decoded)
-        finally:
-            model.kcb.window = window
-    return {k: np.asarray(v[0]) for k, v in out.items()}
+        out["kcb_whole"] = model.kcb.refine_whole(decoded, model.mean[...], model.std[...])
+    return out
 
 
 def errors_mm(joints: np.ndarray, gt: np.ndarray) -> tuple[float, float]:

@@ -186,11 +186,11 @@ class KinematicConstraintBlock(nnx.Module):
                              f"got shape {tuple(motion.shape)}")
         b, t, f = motion.shape
         if self.window is None or t <= self.window:
-            return self._refine(motion, mean, std)
+            return self.refine_whole(motion, mean, std)
         w = self.window
         starts = window_starts(t, w)
         windows = jnp.concatenate([motion[:, s:s + w] for s in starts], axis=0)  # [n B, W, F]
-        refined = self._refine(windows, mean, std).reshape(len(starts), b, w, f)
+        refined = self.refine_whole(windows, mean, std).reshape(len(starts), b, w, f)
         weight = blend_weights(w)
         total = jnp.zeros_like(motion)
         norm = np.zeros(t, np.float32)
@@ -199,9 +199,10 @@ class KinematicConstraintBlock(nnx.Module):
             norm[s:s + w] += weight
         return total / jnp.asarray(norm)[None, :, None]
 
-    def _refine(self, motion: jax.Array, mean: jax.Array | None, std: jax.Array | None
+    def refine_whole(self, motion: jax.Array, mean: jax.Array | None, std: jax.Array | None
                 ) -> jax.Array:
-        """The block on `motion [B, T, F]` whole."""
+        """The block on `motion [B, T, F]` whole, however long (`__call__` windows a clip
+        longer than `window`)."""
         # Gradients flow through the contact features (the official code has no no_grad).
         contacts = self.conditions(motion, mean, std)  # [B, T, 48]
         h = self.input_projection(motion)
