@@ -145,4 +145,7 @@ def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_ba
                  "motion_checks": {c: _finite(v.get("pass_rate")) for c, v in checks.items()}}
     return {"train_s": train_s, "eval_s": time.perf_counter() - t1, "steps": steps,
             "diverged": diverged, "metrics": metrics, "val_curve": curve,
-            "evaluator": evaluator.identity, **extra}
+            "evaluator": evaluator.identity,
+            # How the KCB decoded the whole test clips (`vq.kcb_windowed`); cells written
+            # before the field existed decoded them whole.
+            "kcb_windowed": bool(cfg.vq.use_kcb and cfg.vq.kcb_windowed), **extra}

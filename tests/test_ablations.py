@@ -205,6 +205,7 @@ def test_cell_results_seen_after_the_kill_are_whole(resumed):
     for name, text in resumed["texts_after_kill"].items():
         doc = json.loads(text)  # never a partial document
         assert doc["cell"] == name and doc["metrics"]["recon_fid"] is not None
+        assert isinstance(doc["kcb_windowed"], bool)  # how the whole clips were decoded
 
 
 @pytest.mark.slow
