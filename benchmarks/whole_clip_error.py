@@ -37,11 +37,13 @@ from tcat2m_jax.data.dataset import MotionDataset
 from tcat2m_jax.data.synthetic import write_synthetic_dataset
 from tcat2m_jax.motion import recover_from_ric
 from tcat2m_jax.nn.build import build_tokenizer
+from tcat2m_jax.ops.losses import ROOT_VELOCITY
 from tcat2m_jax.ops.quantize import codes_to_latent
 from tcat2m_jax.store.run_dir import load_vq, load_vq_config
 
 # Decodings with ground-truth root channels put back: name -> feature channels.
-ROOT_CHANNELS = {"gt_rotation": slice(0, 1), "gt_velocity": slice(1, 3), "gt_root": slice(0, 3)}
+ROOT_CHANNELS = {"gt_rotation": slice(0, 1), "gt_velocity": slice(1, 3),
+                 "gt_root": ROOT_VELOCITY}
 
 
 def decodings(model, books, x: np.ndarray) -> dict[str, np.ndarray]:
@@ -61,7 +63,8 @@ def _decodings(model, books, x):
 
 
 def errors_mm(joints: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
-    """(root-aligned, global) MPJPE in mm of joints [T, J, 3] against gt [T, J, 3]."""
+    """(root-aligned, global) MPJPE in mm of joints [T, J, 3] against gt [T, J, 3], in float64
+    (the protocol's `metrics.mpjpe` is the root-aligned one in float32)."""
     aligned = (joints - joints[:, :1]) - (gt - gt[:, :1])
     return (1000 * float(np.linalg.norm(aligned, axis=-1).mean()),
             1000 * float(np.linalg.norm(joints - gt, axis=-1).mean()))

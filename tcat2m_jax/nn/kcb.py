@@ -199,8 +199,8 @@ class KinematicConstraintBlock(nnx.Module):
             norm[s:s + w] += weight
         return total / jnp.asarray(norm)[None, :, None]
 
-    def refine_whole(self, motion: jax.Array, mean: jax.Array | None, std: jax.Array | None
-                ) -> jax.Array:
+    def refine_whole(self, motion: jax.Array, mean: jax.Array | None,
+                     std: jax.Array | None) -> jax.Array:
         """The block on `motion [B, T, F]` whole, however long (`__call__` windows a clip
         longer than `window`)."""
         # Gradients flow through the contact features (the official code has no no_grad).

@@ -6,7 +6,7 @@
 `root_drift` is the smooth-L1 between the running sums over time of the root's velocity channels
 `[0:3]` (rotation velocity, linear velocity x/z): the recovered trajectory integrates them, so a
 small per-frame error in them turns into heading and position drift that grows with the clip
-(docs/quality.md, "The tokenizer's global error"). Not in the official code.
+(docs/quality.md, "The tokenizer on whole clips"). Not in the official code.
 
 The official code (MoMask `ReConsLoss`, used by Giat995/TCA-T2M; read for facts) uses
 `torch.nn.SmoothL1Loss()` (beta 1, mean over all elements) on the whole feature vector and
