@@ -27,7 +27,11 @@ import numpy as np
 
 from tcat2m_jax import fs
 from tcat2m_jax.data.synth_captions import caption_distribution, caption_key
-from tcat2m_jax.data.synthetic import regenerate_attributes, write_synthetic_dataset
+from tcat2m_jax.data.synthetic import (
+    CAPTIONS_PER_CLIP,
+    regenerate_attributes,
+    write_synthetic_dataset,
+)
 
 TOP_K = 3
 
@@ -53,25 +57,21 @@ def ceiling(data: Path, split: str, *, data_seed: int, clips_per_category: int,
     attrs = regenerate_attributes(data, ids, seed=data_seed,
                                   clips_per_category=clips_per_category)
     dists = [caption_distribution(*attrs[i]) for i in ids]
-    keys = [[caption_key(line) for line in (data / "texts" / f"{i}.txt").read_text().splitlines()
-             if line.strip()] for i in ids]
-    for i, row in zip(ids, keys, strict=True):
-        if not row:
-            raise SystemExit(f"--data {data}: {data / 'texts' / f'{i}.txt'} has no caption line")
+    keys = [[caption_key(line) for line in (data / "texts" / f"{i}.txt").read_text().splitlines()]
+            for i in ids]
     cats = np.array([attrs[i][0] for i in ids])
-    # like[i][c, j]: the probability of clip i's caption c given clip j's attributes
-    # (each clip has its own number of caption lines).
-    like = [np.array([[d.get(key, 0.0) for d in dists] for key in row]) for row in keys]
-    if any(np.any(like[n][:, n] <= 0) for n in range(len(ids))):
+    # like[i, c, j]: the probability of clip i's caption c given clip j's attributes.
+    like = np.array([[[d.get(key, 0.0) for d in dists] for key in row] for row in keys])
+    if np.any(like[np.arange(len(ids)), :, np.arange(len(ids))] <= 0):
         raise RuntimeError("a clip's own caption has probability 0 under its attributes: "
                            "caption_distribution does not match caption_lines")
-    lines = np.array([len(row) for row in keys])
     rng = np.random.default_rng(seed)
     best, action = [], []
     for _ in range(batches):
         batch = rng.choice(len(ids), batch_size, replace=False)
-        choice = rng.integers(0, lines[batch])                   # one of each clip's own lines
-        scores = np.stack([like[i][c, batch] for i, c in zip(batch, choice, strict=True)])
+        # regenerate_attributes checked that each clip's file holds exactly its drawn lines.
+        choice = rng.integers(0, CAPTIONS_PER_CLIP, batch_size)
+        scores = like[batch[:, None], choice[:, None], batch[None, :]]          # [B, B]
         best.append(expected_hits(scores, TOP_K).mean(0))
         same = (cats[batch][:, None] == cats[batch][None, :]).astype(float)
         action.append(expected_hits(same, TOP_K).mean(0))

@@ -64,6 +64,7 @@ _MARKER = "synth_categories.json"
 _SUBDIRS = ("new_joints", "new_joint_vecs", "texts", PHASES_DIR)
 # Clips are edge-padded to this many frames so that one jit compilation serves every length.
 _PAD_FRAMES = 200
+CAPTIONS_PER_CLIP = 3  # caption lines written per clip (texts/ID.txt)
 _MAX_ATTEMPTS = 8
 
 _README = """\
@@ -235,7 +236,7 @@ def regenerate_attributes(data_dir, ids: Sequence[str], *, seed: int, clips_per_
         for attempt in range(_MAX_ATTEMPTS):
             rng = _clip_rng(seed, cat, i, attempt)
             clip = generate_clip(rng, cat, fps=fps)
-            drawn = caption_lines(rng, cat, clip.attributes, num=3)
+            drawn = caption_lines(rng, cat, clip.attributes, num=CAPTIONS_PER_CLIP)
             if [x.split("#")[0] for x in drawn] == [x.split("#")[0] for x in saved]:
                 out[clip_id] = (cat, clip.attributes)
                 break
@@ -302,7 +303,7 @@ def write_synthetic_dataset(out_dir, *, clips_per_category: int = 24, seed: int 
         fs.save_npy(out / "new_joint_vecs" / f"{clip_id}.npy", feats)
         fs.save_npy(out / "new_joints" / f"{clip_id}.npy", joints)
         fs.save_npy(out / PHASES_DIR / f"{clip_id}.npy", clip.phase[: len(feats)])
-        lines = caption_lines(rng, cat, clip.attributes, num=3)
+        lines = caption_lines(rng, cat, clip.attributes, num=CAPTIONS_PER_CLIP)
         fs.write_text(out / "texts" / f"{clip_id}.txt", "\n".join(lines) + "\n")
         ids_by_category[cat].append(clip_id)
         category_of[clip_id] = cat

@@ -94,3 +94,5 @@ def test_bad_input_messages():
     with pytest.raises(ValueError, match=r"mask: expected \[B, T\] = \(1, 2\)"):
         reconstruction_loss(jnp.zeros((1, 2, 263)), jnp.zeros((1, 2, 263)), joints_num=22,
                             mask=jnp.ones((2, 1), bool))
+    with pytest.raises(ValueError, match=r"mask: expected \[B, T\] = \(1, 2\)"):
+        root_drift(jnp.zeros((1, 2, 263)), jnp.zeros((1, 2, 263)), mask=jnp.ones((2, 1), bool))
