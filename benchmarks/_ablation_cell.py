@@ -10,6 +10,10 @@ global, gait checks) and the alignment of its latents (`eval.temporal.tokenizer_
 Kendall's tau, phase accuracy), and reads the validation MPJPE curve from `W/vq/metrics.jsonl`.
 A run that stops on a non-finite loss is a result too (`diverged`, metrics None): rerunning it
 would diverge again.
+
+    measure_cell(cfg, work, data, evaluator, *, eval_split, eval_batch) -> dict
+    is_stale(result, cfg) -> bool      measured with another whole-clip KCB decoding than now
+    remeasure_cell(result, cfg, work, ...) -> dict   the evaluation again, training kept
 """
 
 from __future__ import annotations
@@ -93,14 +97,63 @@ def _trained(work: Path, num_steps: int) -> bool:
         return False
 
 
-def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_batch: int,
-             progress: bool) -> dict[str, Any]:
-    """Train and measure one cell (see the module docstring); the result document, or None
-    when training was interrupted by a signal (nothing to record: the next sweep resumes)."""
+def decodes_windowed(cfg) -> bool:
+    """Whether a cell's tokenizer refines whole test clips in training-length windows
+    (`vq.kcb_windowed`, the default since the grid's first cells); a config without a KCB
+    has nothing to window."""
+    return bool(cfg.vq.use_kcb and cfg.vq.kcb_windowed)
+
+
+def is_stale(result: dict[str, Any], cfg) -> bool:
+    """A finished cell measured with another whole-clip decoding than its config gives now.
+    Cells written before the `kcb_windowed` field existed decoded whole clips whole; a diverged
+    cell has nothing to measure again."""
+    if result.get("diverged") is not None:
+        return False
+    return bool(result.get("kcb_windowed", False)) != decodes_windowed(cfg)
+
+
+def measure_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str,
+                 eval_batch: int) -> dict[str, Any]:
+    """The trained tokenizer `W/vq/final` measured on `eval_split`: `{"metrics": the evaluation
+    columns of METRICS, "reconstruction", "motion_checks", "eval_s", "kcb_windowed"}`."""
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import evaluate_tokenizer
     from tcat2m_jax.eval.temporal import tokenizer_alignment
     from tcat2m_jax.store.run_dir import load_vq
+
+    t0 = time.perf_counter()
+    model, codebooks = load_vq(work)
+    dataset = MotionDataset.load(data, cfg.data, eval_split)
+    n = len(dataset) - len(dataset) % eval_batch  # the protocol's whole batches
+    eval_config = dataclasses.replace(
+        cfg.eval, repeats=1, batch_size=eval_batch, mm_num_texts=0,
+        diversity_times=max(1, min(cfg.eval.diversity_times, 3 * eval_batch, n - 1)))
+    r = evaluate_tokenizer(model, codebooks.codebook, cfg, data, evaluator_run=evaluator,
+                           eval_config=eval_config, split=eval_split, seed=0)
+    rec = r["reconstruction"]
+    try:
+        temporal = tokenizer_alignment(model, dataset)
+    except ValueError as e:  # e.g. no category with two clips in a tiny split
+        temporal = {"skipped": str(e)}
+    checks = r.get("motion_checks") or {}
+    return {"metrics": {"recon_fid": _finite(rec.get("fid")),
+                        "recon_top3": _finite(rec.get("top3")),
+                        "mpjpe_mm": _finite(rec.get("mpjpe_mm")),
+                        "mpjpe_global_mm": _finite(rec.get("mpjpe_global_mm")),
+                        "kendalls_tau": _finite(temporal.get("kendalls_tau")),
+                        "phase_accuracy": _finite(temporal.get("phase_accuracy"))},
+            "reconstruction": {k: _finite(v) for k, v in rec.items()},
+            "motion_checks": {c: _finite(v.get("pass_rate")) for c, v in checks.items()},
+            "eval_s": time.perf_counter() - t0,
+            # How the KCB decoded the whole test clips (`vq.kcb_windowed`)
+            "kcb_windowed": decodes_windowed(cfg)}
+
+
+def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_batch: int,
+             progress: bool) -> dict[str, Any]:
+    """Train and measure one cell (see the module docstring); the result document, or None
+    when training was interrupted by a signal (nothing to record: the next sweep resumes)."""
     from tcat2m_jax.train.loop import NonFiniteLossError
     from tcat2m_jax.train.vq_loop import train_vq
 
@@ -119,33 +172,35 @@ def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_ba
     curve = val_curve(work / "vq" / "metrics.jsonl")
     metrics: dict[str, float | None] = dict.fromkeys(METRICS)
     metrics.update(curve_metrics(curve, steps))
-    extra: dict[str, Any] = {}
-    t1 = time.perf_counter()
+    result: dict[str, Any] = {"train_s": train_s, "eval_s": 0.0, "steps": steps,
+                              "diverged": diverged, "metrics": metrics, "val_curve": curve,
+                              "evaluator": evaluator.identity,
+                              "kcb_windowed": decodes_windowed(cfg)}
     if diverged is None:
-        model, codebooks = load_vq(work)
-        dataset = MotionDataset.load(data, cfg.data, eval_split)
-        n = len(dataset) - len(dataset) % eval_batch  # the protocol's whole batches
-        eval_config = dataclasses.replace(
-            cfg.eval, repeats=1, batch_size=eval_batch, mm_num_texts=0,
-            diversity_times=max(1, min(cfg.eval.diversity_times, 3 * eval_batch, n - 1)))
-        r = evaluate_tokenizer(model, codebooks.codebook, cfg, data, evaluator_run=evaluator,
-                               eval_config=eval_config, split=eval_split, seed=0)
-        rec = r["reconstruction"]
-        try:
-            temporal = tokenizer_alignment(model, dataset)
-        except ValueError as e:  # e.g. no category with two clips in a tiny split
-            temporal = {"skipped": str(e)}
-        metrics.update(recon_fid=_finite(rec.get("fid")), recon_top3=_finite(rec.get("top3")),
-                       mpjpe_mm=_finite(rec.get("mpjpe_mm")),
-                       mpjpe_global_mm=_finite(rec.get("mpjpe_global_mm")),
-                       kendalls_tau=_finite(temporal.get("kendalls_tau")),
-                       phase_accuracy=_finite(temporal.get("phase_accuracy")))
-        checks = r.get("motion_checks") or {}
-        extra = {"reconstruction": {k: _finite(v) for k, v in rec.items()},
-                 "motion_checks": {c: _finite(v.get("pass_rate")) for c, v in checks.items()}}
-    return {"train_s": train_s, "eval_s": time.perf_counter() - t1, "steps": steps,
-            "diverged": diverged, "metrics": metrics, "val_curve": curve,
-            "evaluator": evaluator.identity,
-            # How the KCB decoded the whole test clips (`vq.kcb_windowed`); cells written
-            # before the field existed decoded them whole.
-            "kcb_windowed": bool(cfg.vq.use_kcb and cfg.vq.kcb_windowed), **extra}
+        measured = measure_cell(cfg, work, data, evaluator, eval_split=eval_split,
+                                eval_batch=eval_batch)
+        metrics.update(measured.pop("metrics"))
+        result.update(measured)
+    return result
+
+
+def remeasure_cell(result: dict[str, Any], cfg, work: Path, data: Path, evaluator, *,
+                   eval_split: str, eval_batch: int) -> dict[str, Any]:
+    """A finished cell's result with its evaluation columns measured again from `W/vq/final`
+    as its config decodes now; training fields (train_s, the validation curve and its columns)
+    are kept, and `remeasured` records when and how the replaced numbers had been decoded."""
+    def weights(identity):  # the folder may have moved; its weights may not change
+        return {k: v for k, v in (identity or {}).items() if k != "path"}
+
+    if weights(result.get("evaluator")) != weights(evaluator.identity):
+        raise ValueError(f"{result.get('cell')}: measured with evaluator "
+                         f"{result.get('evaluator')}, this sweep has {evaluator.identity}")
+    measured = measure_cell(cfg, work, data, evaluator, eval_split=eval_split,
+                            eval_batch=eval_batch)
+    new = json.loads(json.dumps(result))
+    new["metrics"].update(measured.pop("metrics"))
+    new.update(measured, evaluator=evaluator.identity)
+    new["remeasured"] = {"unix": time.time(),
+                         "was_kcb_windowed": bool(result.get("kcb_windowed", False)),
+                         "was_metrics": result["metrics"]}
+    return new

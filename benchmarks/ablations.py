@@ -3,7 +3,8 @@
 Run: `python benchmarks/ablations.py --grid paper --out DIR [--seeds 3] [--groups G,...]
 [--cells PATTERN] [--shard i/n] [--evaluator RUN] [--data DIR]`; `--list` prints the cells,
 `--report` rewrites DIR/results.json, DIR/ablations.md and DIR/plots/ from the cell files alone,
-`--smoke` runs a 2-step tiny grid in a temporary folder (CI).
+`--smoke` runs a 2-step tiny grid in a temporary folder (CI), `--remeasure` measures the finished
+cells again whose whole test clips were decoded with the KCB on whole clips (training kept).
 
 Cells are config overrides (`_ablation_grid.VARIANTS`: Table 3's components, the TCC of the
 paper against that of the released code, Table 4's loss types, cycle lengths and codebook
@@ -41,7 +42,7 @@ from pathlib import Path
 import _ablation_grid as grid
 import _ablation_report as report
 import _common  # noqa: F401 - the benchmarks' malloc settings, before any computation
-from _ablation_cell import run_cell, write_json_atomic
+from _ablation_cell import is_stale, remeasure_cell, run_cell, write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +67,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--vq-steps", type=int, default=None,
                    help="tokenizer steps per cell instead of the grid's (another grid: use "
                         "another --out)")
+    p.add_argument("--remeasure", action="store_true",
+                   help="measure again the finished cells whose whole test clips were decoded "
+                        "otherwise than their config decodes now (the KCB on whole clips, "
+                        "before vq.kcb_windowed); training is not rerun")
     p.add_argument("--list", action="store_true", help="print the cells and exit")
     p.add_argument("--report", action="store_true",
                    help="rewrite results.json, ablations.md and plots from DIR's JSON alone")
@@ -222,6 +227,34 @@ def write_report(out: Path) -> dict:
     return results
 
 
+def remeasure(args, out: Path, size: grid.GridSize, cell: grid.Cell, data: Path, evaluator,
+              where: str) -> None:
+    """A finished cell: kept, or with --remeasure measured again when it is stale
+    (`_ablation_cell.is_stale`) and its file rewritten atomically."""
+    import jax
+
+    path = out / "cells" / f"{cell.name}.json"
+    result = json.loads(path.read_text())
+    cfg = grid.cell_config(size, cell)
+    if not is_stale(result, cfg):
+        print(f"[ablations] cell {where} {cell.name}: done before, kept", file=sys.stderr)
+        return
+    if not args.remeasure:
+        print(f"[ablations] cell {where} {cell.name}: done before, kept; its whole test clips "
+              "were decoded with the KCB on whole clips (--remeasure measures it again)",
+              file=sys.stderr)
+        return
+    work = out / "runs" / cell.name
+    new = remeasure_cell(result, cfg, work, data, evaluator, eval_split=size.eval_split,
+                         eval_batch=size.eval_batch)
+    write_json_atomic(path, new)
+    jax.clear_caches()
+    m, was = new["metrics"], new["remeasured"]["was_metrics"]
+    print(f"[ablations] cell {where} {cell.name}: measured again in {new['eval_s']:.0f} s; "
+          f"recon FID {was['recon_fid']} -> {m['recon_fid']}, MPJPE {was['mpjpe_mm']} -> "
+          f"{m['mpjpe_mm']}", file=sys.stderr)
+
+
 def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
     import gc
 
@@ -239,8 +272,7 @@ def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
     for k, cell in enumerate(todo, 1):
         path = out / "cells" / f"{cell.name}.json"
         if path.is_file():
-            print(f"[ablations] cell {k}/{len(todo)} {cell.name}: done before, kept",
-                  file=sys.stderr)
+            remeasure(args, out, size, cell, data, evaluator, f"{k}/{len(todo)}")
             continue
         guess = (f"expected ~{_duration(sum(done_here) / len(done_here))}" if done_here
                  else "no estimate yet")

@@ -227,3 +227,52 @@ def test_the_report_from_the_json_alone_equals_the_sweeps(resumed, tmp_path, mon
     assert json.loads((copy / "results.json").read_text()) == results
     assert (copy / "plots" / "tcc_formulation.png").is_file()
     assert "| full model (KCB, TCC, RVQ) (reference) |" in table
+
+
+def test_a_cell_is_stale_when_its_whole_clips_were_decoded_otherwise():
+    from _ablation_cell import is_stale
+
+    size = grid.GRIDS["paper"]
+    full = grid.cell_config(size, grid.Cell("full", 0))
+    no_kcb = grid.cell_config(size, grid.Cell("no_kcb", 0))
+    assert full.vq.use_kcb and full.vq.kcb_windowed and not no_kcb.vq.use_kcb
+    before_the_field = {"diverged": None, "metrics": {}}  # decoded whole clips whole
+    assert is_stale(before_the_field, full)
+    assert not is_stale(before_the_field, no_kcb)  # nothing to window: the same numbers
+    assert not is_stale({**before_the_field, "kcb_windowed": True}, full)
+    assert is_stale({**before_the_field, "kcb_windowed": True}, no_kcb)
+    assert not is_stale({"diverged": "loss nan at step 3", "metrics": {}}, full)
+
+
+@pytest.mark.slow
+def test_remeasure_rewrites_only_stale_cells_and_keeps_their_training(resumed, tmp_path):
+    copy = tmp_path / "grid"  # the whole folder: runs (their vq/final), data, evaluator
+    shutil.copytree(resumed["out"], copy)
+    stale = copy / "cells" / "full__s1.json"
+    original = json.loads(stale.read_text())
+    doc = json.loads(json.dumps(original))
+    doc["kcb_windowed"] = not original["kcb_windowed"]  # as if measured with the other decoding
+    doc["metrics"]["recon_fid"] = 999.0
+    write_json_atomic(stale, doc)
+    others = {n: _stamp(copy / "cells" / f"{n}.json") for n in ("full__s0", "full__s2")}
+    cmd = [sys.executable, str(BENCHMARKS / "ablations.py"), *SWEEP, "--out", str(copy)]
+
+    kept = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert kept.returncode == 0, kept.stderr[-3000:]
+    assert "full__s1: done before, kept; its whole test clips" in kept.stderr
+    assert json.loads(stale.read_text()) == doc  # not without --remeasure
+
+    again = subprocess.run([*cmd, "--remeasure"], cwd=ROOT, env=_env(), capture_output=True,
+                           text=True, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    new = json.loads(stale.read_text())
+    assert new["kcb_windowed"] == original["kcb_windowed"]
+    assert new["remeasured"]["was_kcb_windowed"] == doc["kcb_windowed"]
+    assert new["remeasured"]["was_metrics"]["recon_fid"] == 999.0
+    # the same tokenizer measured the same way again gives the first numbers back
+    for key in ("recon_fid", "recon_top3", "mpjpe_mm", "mpjpe_global_mm"):
+        assert new["metrics"][key] == pytest.approx(original["metrics"][key], rel=1e-5), key
+    for key in ("train_s", "val_curve", "pid", "finished_unix", "steps"):
+        assert new[key] == original[key], key  # training is not rerun
+    for name, stamp in others.items():
+        assert _stamp(copy / "cells" / f"{name}.json") == stamp
