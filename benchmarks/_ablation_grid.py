@@ -132,9 +132,11 @@ PAPER = {
 _QUICK = {"log_every": 25}
 GRIDS = {
     # Tokenizer of configs/small.py (the CPU quality config) with the paper's TCC weight, on the
-    # benchmark-scale synthetic split; steps cut to fit the budget (docs/ablations.md).
+    # benchmark-scale synthetic split; steps cut to fit the budget (docs/ablations.md). The
+    # paper's losses only: the root-drift term (ours) stays off whatever small.py sets.
     "paper": GridSize(name="paper", config="small",
-                      base_overrides={"vq_train": {"tcc_weight": 0.1, "eval_windows": 64}},
+                      base_overrides={"vq_train": {"tcc_weight": 0.1, "eval_windows": 64,
+                                                   "root_weight": 0.0}},
                       vq_steps=1000, clips_per_category=300, data_seed=29, eval_split="test",
                       eval_batch=32, groups=GROUP_NAMES),
     # CI: the tiny config's smallest graphs (one residual block, no KCB: they compile fastest),

@@ -122,13 +122,19 @@ def cell_sections(config: dict) -> dict:
 def check_manifest(out: Path, manifest: dict) -> dict:
     """DIR/grid.json: written on the first run; a later run must describe the same grid (same
     size and base config, a variant of the same name with the same overrides); its tables,
-    variants and seeds may grow. Returns the stored manifest."""
+    variants and seeds may grow. The base overrides are compared through the base config they
+    give (one spelled out that the preset already had is the same grid). Returns the stored
+    manifest."""
     path = out / "grid.json"
     if not path.is_file():
         write_json_atomic(path, manifest)
         return manifest
     stored = json.loads(path.read_text())
-    for key, read in (("size", lambda d: d), ("base_config", cell_sections)):
+
+    def size_of(size):  # its overrides are judged by the base config they give
+        return {k: v for k, v in size.items() if k != "base_overrides"}
+
+    for key, read in (("size", size_of), ("base_config", cell_sections)):
         if read(stored[key]) != read(manifest[key]):
             raise SystemExit(f"{path}: this folder holds another grid ({key} differs: stored "
                              f"{json.dumps(read(stored[key]))[:300]}); use another --out")

@@ -107,6 +107,13 @@ def test_a_folder_of_another_grid_is_refused(tmp_path, monkeypatch):
                 ablations.check_manifest(tmp_path, changed)
         else:
             ablations.check_manifest(tmp_path, changed)
+    # An override that gives the same base config is the same grid (the paper grid spelling
+    # out root_weight 0, the preset's value when its first cells ran).
+    spelled = dataclasses.replace(size, base_overrides={
+        **size.base_overrides, "vq_train": {**size.base_overrides["vq_train"],
+                                            "root_weight": 0.0}})
+    assert grid.base_config(size).vq_train.root_weight == 0.0
+    ablations.check_manifest(tmp_path, ablations.manifest_of(spelled, 3))
     older = json.loads((tmp_path / "grid.json").read_text())
     del older["base_config"]["generation"]["choice_temperature"]
     write_json_atomic(tmp_path / "grid.json", older)
