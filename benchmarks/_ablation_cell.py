@@ -104,13 +104,18 @@ def decodes_windowed(cfg) -> bool:
     return bool(cfg.vq.use_kcb and cfg.vq.kcb_windowed)
 
 
+def recorded_windowed(result: dict[str, Any]) -> bool:
+    """How a finished cell's whole test clips were decoded; cells written before the
+    `kcb_windowed` field existed decoded them whole."""
+    return bool(result.get("kcb_windowed", False))
+
+
 def is_stale(result: dict[str, Any], cfg) -> bool:
-    """A finished cell measured with another whole-clip decoding than its config gives now.
-    Cells written before the `kcb_windowed` field existed decoded whole clips whole; a diverged
-    cell has nothing to measure again."""
+    """A finished cell measured with another whole-clip decoding than its config gives now; a
+    diverged cell has nothing to measure again."""
     if result.get("diverged") is not None:
         return False
-    return bool(result.get("kcb_windowed", False)) != decodes_windowed(cfg)
+    return recorded_windowed(result) != decodes_windowed(cfg)
 
 
 def measure_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str,
@@ -188,7 +193,8 @@ def remeasure_cell(result: dict[str, Any], cfg, work: Path, data: Path, evaluato
                    eval_split: str, eval_batch: int) -> dict[str, Any]:
     """A finished cell's result with its evaluation columns measured again from `W/vq/final`
     as its config decodes now; training fields (train_s, the validation curve and its columns)
-    are kept, and `remeasured` records when and how the replaced numbers had been decoded."""
+    are kept, and `remeasured` records when and how the replaced numbers had been decoded.
+    ValueError (before measuring anything) when `evaluator` has other weights than the cell's."""
     def weights(identity):  # the folder may have moved; its weights may not change
         return {k: v for k, v in (identity or {}).items() if k != "path"}
 
@@ -201,6 +207,6 @@ def remeasure_cell(result: dict[str, Any], cfg, work: Path, data: Path, evaluato
     new["metrics"].update(measured.pop("metrics"))
     new.update(measured, evaluator=evaluator.identity)
     new["remeasured"] = {"unix": time.time(),
-                         "was_kcb_windowed": bool(result.get("kcb_windowed", False)),
+                         "was_kcb_windowed": recorded_windowed(result),
                          "was_metrics": result["metrics"]}
     return new

@@ -42,7 +42,14 @@ from pathlib import Path
 import _ablation_grid as grid
 import _ablation_report as report
 import _common  # noqa: F401 - the benchmarks' malloc settings, before any computation
-from _ablation_cell import is_stale, remeasure_cell, run_cell, write_json_atomic
+from _ablation_cell import (
+    decodes_windowed,
+    is_stale,
+    recorded_windowed,
+    remeasure_cell,
+    run_cell,
+    write_json_atomic,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -233,10 +240,11 @@ def write_report(out: Path) -> dict:
     return results
 
 
-def remeasure(args, out: Path, size: grid.GridSize, cell: grid.Cell, data: Path, evaluator,
-              where: str) -> None:
+def finished_cell(args, out: Path, size: grid.GridSize, cell: grid.Cell, data: Path, evaluator,
+                  where: str) -> None:
     """A finished cell: kept, or with --remeasure measured again when it is stale
-    (`_ablation_cell.is_stale`) and its file rewritten atomically."""
+    (`_ablation_cell.is_stale`) and its file rewritten atomically. SystemExit when the sweep's
+    evaluator is not the one the cell was measured with."""
     import jax
 
     path = out / "cells" / f"{cell.name}.json"
@@ -247,12 +255,16 @@ def remeasure(args, out: Path, size: grid.GridSize, cell: grid.Cell, data: Path,
         return
     if not args.remeasure:
         print(f"[ablations] cell {where} {cell.name}: done before, kept; its whole test clips "
-              "were decoded with the KCB on whole clips (--remeasure measures it again)",
-              file=sys.stderr)
+              f"were decoded with kcb_windowed={recorded_windowed(result)}, its config now "
+              f"gives {decodes_windowed(cfg)} (--remeasure measures it again)", file=sys.stderr)
         return
     work = out / "runs" / cell.name
-    new = remeasure_cell(result, cfg, work, data, evaluator, eval_split=size.eval_split,
-                         eval_batch=size.eval_batch)
+    try:
+        new = remeasure_cell(result, cfg, work, data, evaluator, eval_split=size.eval_split,
+                             eval_batch=size.eval_batch)
+    except ValueError as e:
+        raise SystemExit(f"[ablations] --remeasure {path}: {e}; pass the cell's evaluator "
+                         "(--evaluator)") from None
     write_json_atomic(path, new)
     jax.clear_caches()
     m, was = new["metrics"], new["remeasured"]["was_metrics"]
@@ -278,7 +290,7 @@ def sweep(args, out: Path, size: grid.GridSize, todo: list[grid.Cell]) -> None:
     for k, cell in enumerate(todo, 1):
         path = out / "cells" / f"{cell.name}.json"
         if path.is_file():
-            remeasure(args, out, size, cell, data, evaluator, f"{k}/{len(todo)}")
+            finished_cell(args, out, size, cell, data, evaluator, f"{k}/{len(todo)}")
             continue
         guess = (f"expected ~{_duration(sum(done_here) / len(done_here))}" if done_here
                  else "no estimate yet")

@@ -266,7 +266,9 @@ def test_remeasure_rewrites_only_stale_cells_and_keeps_their_training(resumed, t
 
     kept = subprocess.run(cmd, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
     assert kept.returncode == 0, kept.stderr[-3000:]
-    assert "full__s1: done before, kept; its whole test clips" in kept.stderr
+    assert (f"full__s1: done before, kept; its whole test clips were decoded with "
+            f"kcb_windowed={doc['kcb_windowed']}, its config now gives "
+            f"{original['kcb_windowed']}") in kept.stderr
     assert json.loads(stale.read_text()) == doc  # not without --remeasure
 
     again = subprocess.run([*cmd, "--remeasure"], cwd=ROOT, env=_env(), capture_output=True,
@@ -283,3 +285,27 @@ def test_remeasure_rewrites_only_stale_cells_and_keeps_their_training(resumed, t
         assert new[key] == original[key], key  # training is not rerun
     for name, stamp in others.items():
         assert _stamp(copy / "cells" / f"{name}.json") == stamp
+
+
+def test_remeasure_refuses_another_evaluator_before_measuring(tmp_path, monkeypatch):
+    monkeypatch.setenv("TCAT2M_JAX_MALLOC", "system")
+    import argparse
+
+    import ablations
+
+    size = grid.GRIDS["smoke"]
+    cell = grid.Cell("full", 0)
+    measured_with = {"path": "/a/evaluator/final", "weights_sha256": "aaaa", "word_vectors": "w"}
+    write_json_atomic(tmp_path / "cells" / "full__s0.json",
+                      {"cell": "full__s0", "diverged": None, "metrics": {},
+                       "kcb_windowed": True, "evaluator": measured_with})  # stale: no KCB now
+
+    class Other:  # another evaluator's weights, in another folder
+        identity = {**measured_with, "path": "/b/evaluator/final", "weights_sha256": "bbbb"}
+
+    args = argparse.Namespace(remeasure=True)
+    with pytest.raises(SystemExit, match=r"--remeasure .*full__s0.json: full__s0: measured with "
+                                         r"evaluator .*'aaaa'.*, this sweep has .*'bbbb'.*"
+                                         r"pass the cell's evaluator \(--evaluator\)"):
+        # runs/ and data/ do not exist: the refusal comes before any measurement
+        ablations.finished_cell(args, tmp_path, size, cell, tmp_path / "data", Other(), "1/1")
