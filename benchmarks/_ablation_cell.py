@@ -97,13 +97,6 @@ def _trained(work: Path, num_steps: int) -> bool:
         return False
 
 
-def decodes_windowed(cfg) -> bool:
-    """Whether a cell's tokenizer refines whole test clips in training-length windows
-    (`vq.kcb_windowed`, the default since the grid's first cells); a config without a KCB
-    has nothing to window."""
-    return bool(cfg.vq.use_kcb and cfg.vq.kcb_windowed)
-
-
 def recorded_windowed(result: dict[str, Any]) -> bool:
     """How a finished cell's whole test clips were decoded; cells written before the
     `kcb_windowed` field existed decoded them whole."""
@@ -115,7 +108,7 @@ def is_stale(result: dict[str, Any], cfg) -> bool:
     diverged cell has nothing to measure again."""
     if result.get("diverged") is not None:
         return False
-    return recorded_windowed(result) != decodes_windowed(cfg)
+    return recorded_windowed(result) != cfg.vq.decodes_windowed
 
 
 def measure_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str,
@@ -152,7 +145,7 @@ def measure_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str,
             "motion_checks": {c: _finite(v.get("pass_rate")) for c, v in checks.items()},
             "eval_s": time.perf_counter() - t0,
             # How the KCB decoded the whole test clips (`vq.kcb_windowed`)
-            "kcb_windowed": decodes_windowed(cfg)}
+            "kcb_windowed": cfg.vq.decodes_windowed}
 
 
 def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_batch: int,
@@ -180,7 +173,7 @@ def run_cell(cfg, work: Path, data: Path, evaluator, *, eval_split: str, eval_ba
     result: dict[str, Any] = {"train_s": train_s, "eval_s": 0.0, "steps": steps,
                               "diverged": diverged, "metrics": metrics, "val_curve": curve,
                               "evaluator": evaluator.identity,
-                              "kcb_windowed": decodes_windowed(cfg)}
+                              "kcb_windowed": cfg.vq.decodes_windowed}
     if diverged is None:
         measured = measure_cell(cfg, work, data, evaluator, eval_split=eval_split,
                                 eval_batch=eval_batch)

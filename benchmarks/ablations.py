@@ -43,7 +43,6 @@ import _ablation_grid as grid
 import _ablation_report as report
 import _common  # noqa: F401 - the benchmarks' malloc settings, before any computation
 from _ablation_cell import (
-    decodes_windowed,
     is_stale,
     recorded_windowed,
     remeasure_cell,
@@ -256,7 +255,7 @@ def finished_cell(args, out: Path, size: grid.GridSize, cell: grid.Cell, data: P
     if not args.remeasure:
         print(f"[ablations] cell {where} {cell.name}: done before, kept; its whole test clips "
               f"were decoded with kcb_windowed={recorded_windowed(result)}, its config now "
-              f"gives {decodes_windowed(cfg)} (--remeasure measures it again)", file=sys.stderr)
+              f"gives {cfg.vq.decodes_windowed} (--remeasure measures it again)", file=sys.stderr)
         return
     work = out / "runs" / cell.name
     try:

@@ -130,7 +130,7 @@ def main() -> None:
     result = {"benchmark": "whole_clip_error", "smoke": bool(args.smoke), "run": args.run,
               "data": str(args.data), "split": args.split,
               "window_frames": config.data.window_size,
-              "kcb_windowed": config.vq.use_kcb and config.vq.kcb_windowed, **result}
+              "kcb_windowed": config.vq.decodes_windowed, **result}
     text = json.dumps(result, indent=1)
     print(json.dumps({"benchmark": result["benchmark"], "clips": result["clips"],
                       "summary": result["summary"]}, indent=1))

@@ -166,6 +166,13 @@ class VQConfig:
         _check(self.code_dim % self.kcb_heads == 0 or not self.use_kcb, "vq", "kcb_heads",
                f"a divisor of code_dim={self.code_dim}", self.kcb_heads)
 
+    @property
+    def decodes_windowed(self) -> bool:
+        """Whether a clip longer than the training window is refined in windows of that length
+        (a KCB with `kcb_windowed`); without a KCB there is nothing to window, and the official
+        batch-axis attention mixes clips, not frames (nn/kcb.py)."""
+        return self.use_kcb and self.kcb_windowed and not self.official_kcb_batch_attention
+
 
 @dataclass(frozen=True, kw_only=True)
 class VQTrainConfig:

@@ -88,7 +88,7 @@ class RVQVAE(nnx.Module):
                 num_heads=vq.kcb_heads, ff_dim=vq.kcb_ff_dim, dropout=vq.kcb_dropout,
                 official_normalized=vq.official_kcb_normalized,
                 official_batch_attention=vq.official_kcb_batch_attention,
-                window=data.window_size if vq.kcb_windowed else None,
+                window=data.window_size if vq.decodes_windowed else None,
                 dataset=data.dataset, fps=data.fps, rngs=rngs))
         self.mean = Stat(self._stat(mean, 0.0, "mean"))
         self.std = Stat(self._stat(std, 1.0, "std"))

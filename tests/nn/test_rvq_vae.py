@@ -189,3 +189,10 @@ def test_kcb_window_is_the_training_window():
     assert _tiny_model().kcb.window == DataConfig().window_size
     assert _tiny_model(kcb_windowed=False).kcb.window is None
     assert _tiny_model(official_kcb_batch_attention=True).kcb.window is None
+
+
+def test_decodes_windowed_needs_a_kcb():
+    assert VQConfig().decodes_windowed
+    assert not VQConfig(kcb_windowed=False).decodes_windowed
+    assert not VQConfig(use_kcb=False).decodes_windowed  # nothing to window
+    assert not VQConfig(official_kcb_batch_attention=True).decodes_windowed
