@@ -246,6 +246,8 @@ def _curves(draw, x0: int, y0: int, w: int, h: int, curves: dict[str, list]) -> 
     s_lo, s_hi = min(p[0] for p in pts), max(p[0] for p in pts)
     v_lo, v_hi = min(p[1] for p in pts), max(p[1] for p in pts)
     s_hi, v_hi = max(s_hi, s_lo + 1), max(v_hi, v_lo + 1e-6)
+    pad = 0.05 * (v_hi - v_lo)  # keeps the lowest line off the black axis
+    v_lo, v_hi = v_lo - pad, v_hi + pad
     x_l, x_r, y_t, y_b = x0 + ML, x0 + w - 150, y0 + MT, y0 + h - 30
 
     def xy(s, v):
