@@ -175,6 +175,16 @@ ML, MR, MT, MB = 58, 12, 28, 60
 SEED_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189))
 
 
+def _axis_range(values: list[float]) -> tuple[float, float]:
+    """A value axis spanning `values` with 8% margins (no point or line on the black axes);
+    a single value gets a unit span."""
+    lo, hi = min(values), max(values)
+    if hi - lo < 1e-12:
+        lo, hi = lo - 0.5, hi + 0.5
+    pad = 0.08 * (hi - lo)
+    return lo - pad, hi + pad
+
+
 def _panel(draw, x0: int, y0: int, metric: str, rows: list[str], agg: dict[str, Any]) -> None:
     label, lower = METRICS[metric]
     draw.rectangle([x0, y0, x0 + PANEL_W - 1, y0 + PANEL_H - 1], outline=(200, 200, 200))
@@ -186,11 +196,7 @@ def _panel(draw, x0: int, y0: int, metric: str, rows: list[str], agg: dict[str, 
     if not values:
         draw.text((x0 + ML, y0 + PANEL_H // 2), "no values", fill=(120, 120, 120))
         return
-    lo, hi = min(values + bounds), max(values + bounds)
-    if hi - lo < 1e-12:
-        lo, hi = lo - 0.5, hi + 0.5
-    pad = 0.08 * (hi - lo)
-    lo, hi = lo - pad, hi + pad
+    lo, hi = _axis_range(values + bounds)
     x_l, x_r, y_t, y_b = x0 + ML, x0 + PANEL_W - MR, y0 + MT, y0 + PANEL_H - MB
 
     def y(v: float) -> float:
@@ -244,10 +250,8 @@ def _curves(draw, x0: int, y0: int, w: int, h: int, curves: dict[str, list]) -> 
     if not pts:
         return
     s_lo, s_hi = min(p[0] for p in pts), max(p[0] for p in pts)
-    v_lo, v_hi = min(p[1] for p in pts), max(p[1] for p in pts)
-    s_hi, v_hi = max(s_hi, s_lo + 1), max(v_hi, v_lo + 1e-6)
-    pad = 0.05 * (v_hi - v_lo)  # keeps the lowest line off the black axis
-    v_lo, v_hi = v_lo - pad, v_hi + pad
+    v_lo, v_hi = _axis_range([p[1] for p in pts])
+    s_hi = max(s_hi, s_lo + 1)
     x_l, x_r, y_t, y_b = x0 + ML, x0 + w - 150, y0 + MT, y0 + h - 30
 
     def xy(s, v):
