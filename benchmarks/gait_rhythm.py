@@ -160,7 +160,7 @@ def measure(args) -> dict:
     return {"run": str(args.run), "split": args.split, "seed": args.seed, "clips": len(rows),
             "generation": {k: getattr(pipe.config.generation, k)
                            for k in ("steps", "cond_scale", "res_cond_scale", "temperature",
-                                     "topk_ratio", "choice_temperature")},
+                                     "topk_ratio", "choice_temperature", "decode_order")},
             "references": _refs(references),
             "sources": {k: summarise(references, v) for k, v in sources.items()}}
 

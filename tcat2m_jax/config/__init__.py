@@ -299,6 +299,8 @@ class GenerationConfig:
     # annealed Gumbel noise to their log-confidence first (MaskGIT's choice temperature, 4.5 in
     # its paper), so a step does not keep the same confident code at neighbouring positions.
     choice_temperature: float = 0.0
+    # "confidence" (MoMask) or "left_to_right": see ops.sampling.masked_inpaint's `order`.
+    decode_order: Literal["confidence", "left_to_right"] = "confidence"
 
     def __post_init__(self):
         # Upper bounds: past them a value is a typo, and a huge guidance scale overflows the
@@ -311,6 +313,8 @@ class GenerationConfig:
                f"in [0, {MAX_TEMPERATURE:g}]", self.temperature)
         _check(0 <= self.choice_temperature <= MAX_TEMPERATURE, "generation",
                "choice_temperature", f"in [0, {MAX_TEMPERATURE:g}]", self.choice_temperature)
+        _check(self.decode_order in ("confidence", "left_to_right"), "generation",
+               "decode_order", "'confidence' or 'left_to_right'", self.decode_order)
         for name in ("cond_scale", "res_cond_scale"):
             _check(-MAX_GUIDANCE <= getattr(self, name) <= MAX_GUIDANCE, "generation", name,
                    f"in [-{MAX_GUIDANCE:g}, {MAX_GUIDANCE:g}]", getattr(self, name))
@@ -319,7 +323,7 @@ class GenerationConfig:
         """The keywords of `ops.sampling.masked_decode` / `masked_inpaint` these settings set."""
         return dict(steps=self.steps, cond_scale=self.cond_scale, temperature=self.temperature,
                     topk_ratio=self.topk_ratio, gumbel=self.gumbel_sample,
-                    choice_temperature=self.choice_temperature)
+                    choice_temperature=self.choice_temperature, order=self.decode_order)
 
     def residual_kwargs(self) -> dict[str, Any]:
         """The keywords of `ops.sampling.residual_decode` these settings set."""

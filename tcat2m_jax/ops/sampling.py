@@ -49,6 +49,9 @@ Scale = float | Real[ArrayLike, ""]
 __all__ = ["top_k_filter", "sample_logits", "classifier_free_guidance", "masked_decode",
            "masked_inpaint", "residual_decode", "decode_schedule"]
 
+# Which predicted tokens a decoding step keeps (`masked_inpaint`'s `order`).
+DECODE_ORDERS = ("confidence", "left_to_right")
+
 MaskLogitsFn = Callable[[jax.Array, jax.Array], jax.Array]
 ResidualLogitsFn = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
 
@@ -137,6 +140,7 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
                    fixed: Bool[Array, "B N"], lengths: Int[Array, " B"], *, steps: int = 10,
                    cond_scale: Scale = 4.0, temperature: Scale = 1.0, topk_ratio: float = 0.9,
                    gumbel: bool = False, choice_temperature: float = 0.0,
+                   order: str = "confidence",
                    num_codes: int | None = None, mask_id: int | None = None,
                    pad_id: int | None = None,
                    identical_first_step: bool = False) -> Int[Array, "B N"]:
@@ -152,6 +156,11 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
     standard Gumbel noise drawn per position (MaskGIT's randomized re-masking, annealed to 0
     at the last step; its paper's default tau is 4.5).
 
+    `order` (static): which predicted tokens a step keeps. "confidence" (MoMask, MaskGIT): the
+    most confident (as ranked above). "left_to_right": the earliest positions, so the
+    sequence is committed in blocks from its start (the schedule's sizes), each block
+    predicted in parallel given everything before it; `choice_temperature` is then unused.
+
     `identical_first_step` (static): the first step's input ids are the same in every row
     (`masked_decode` with equal lengths), so its unconditioned pass runs on one row (B + 1
     rows instead of 2B; ~5% of the base layer's cost at B = 32, same result).
@@ -161,6 +170,8 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
             or not choice_temperature >= 0):
         raise ValueError(f"choice_temperature: expected a number >= 0, got "
                          f"{choice_temperature!r}")
+    if order not in DECODE_ORDERS:
+        raise ValueError(f"order: expected one of {', '.join(DECODE_ORDERS)}, got {order!r}")
     if codes.ndim != 2:
         raise ValueError(f"codes: expected [B, N] ids, got shape {codes.shape}")
     b, n = codes.shape
@@ -199,6 +210,8 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
             anneal = choice_temperature * (1.0 - (step + 1) / steps)
             noise = gumbel_noise(jax.random.fold_in(key, steps + step), conf.shape, conf.dtype)
             conf = jnp.log(jnp.maximum(conf, 1e-20)) + anneal * noise
+        if order == "left_to_right":
+            conf = jnp.broadcast_to(-jnp.arange(n, dtype=jnp.float32), conf.shape)
         scores = jnp.where(is_mask, conf, jnp.inf)
         return ids, scores
 
@@ -214,7 +227,8 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
 def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, " B"], *,
                   seq_len: int, steps: int = 10, cond_scale: Scale = 4.0,
                   temperature: Scale = 1.0, topk_ratio: float = 0.9, gumbel: bool = False,
-                  choice_temperature: float = 0.0, num_codes: int | None = None,
+                  choice_temperature: float = 0.0, order: str = "confidence",
+                  num_codes: int | None = None,
                   mask_id: int | None = None, pad_id: int | None = None,
                   equal_lengths: bool = False) -> Int[Array, "B N"]:
     """Generate base-layer codes [B, N=seq_len] from all-masked sequences of `lengths` tokens.
@@ -238,7 +252,8 @@ def masked_decode(key: jax.Array, logits_fn: MaskLogitsFn, lengths: Int[Array, "
                           jnp.zeros((b, seq_len), bool), lengths, steps=steps,
                           cond_scale=cond_scale, temperature=temperature,
                           topk_ratio=topk_ratio, gumbel=gumbel,
-                          choice_temperature=choice_temperature, num_codes=num_codes,
+                          choice_temperature=choice_temperature, order=order,
+                          num_codes=num_codes,
                           mask_id=mask_id, pad_id=pad_id, identical_first_step=equal_lengths)
 
 

@@ -26,8 +26,9 @@ data, tcc, vq, vq_train; the transformer stages on data, vq, transformer, transf
 text. `check_stage_config` (before a stage trains) checks just those: against the stage's own
 record `W/<stage>/config.json` when it was started (a resumed stage keeps its settings), and the
 sections two stages share and that shape the models (`MODEL_SECTIONS`) against the other stages
-already trained. So a stage not trained yet may take its own training settings (three masked
-transformer recipes on one tokenizer), and each stage records what it used.
+already trained, but for the fields that act only in training (`TRAINING_ONLY_FIELDS`: the
+transformers' dropout rates). So a stage not trained yet may take its own training settings
+(three masked transformer recipes on one tokenizer), and each stage records what it used.
 """
 
 from __future__ import annotations
@@ -64,6 +65,10 @@ STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
 EVALUATOR_SECTIONS = ("data", "evaluator")
 # The sections that shape the modules and the data: every stage of a run agrees on those it uses.
 MODEL_SECTIONS = ("data", "vq", "transformer", "text")
+# The fields of those sections that act only while a stage trains (regularisers: no weight's
+# shape and no inference result depends on them), so each stage may take its own.
+TRAINING_ONLY_FIELDS = ("transformer.dropout", "transformer.cond_drop_prob",
+                        "transformer.res_cond_drop_prob")
 EVALUATOR_FORMAT = "tcat2m-evaluator/1"
 
 
@@ -183,7 +188,7 @@ def check_stage_config(workdir: str | Path, stage: str, config: Config) -> None:
             continue
         shared = [k for k in MODEL_SECTIONS if k in own and k in STAGE_SECTIONS[other]]
         diffs = config_differences(_sections(found[0], shared), _sections(given, shared),
-                                   defaults=defaults)
+                                   ignore=TRAINING_ONLY_FIELDS, defaults=defaults)
         if diffs:
             raise ValueError(
                 f"{found[1]}: the {other} stage of {workdir} was trained with other "
@@ -275,7 +280,8 @@ def check_stage_configs(run_dir: str | Path, config: Config) -> None:
         # The sections that shape the stage's module (its training settings are its own).
         shared = [k for k in MODEL_SECTIONS if k in STAGE_SECTIONS[stage]]
         diffs = config_differences(_sections(expected, shared), _sections(saved, shared),
-                                   ignore=RESUMABLE_FIELDS, defaults=config_defaults())
+                                   ignore=RESUMABLE_FIELDS + TRAINING_ONLY_FIELDS,
+                                   defaults=config_defaults())
         if diffs:
             raise ValueError(
                 f"{run_dir / 'config.json'} and {path} (the config the {stage} stage was trained "

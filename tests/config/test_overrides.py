@@ -49,6 +49,8 @@ def test_parse_set_splits_section_field_and_value():
     ("vq.width=0", "--set vq.width=0: config vq.width: expected >= 1, got 0"),
     ("tcc.temperature=0", "--set tcc.temperature=0: config tcc.temperature: expected > 0"),
     ("generation.topk_ratio=1", "config generation.topk_ratio: expected in [0, 1), got 1.0"),
+    ("generation.decode_order=random", "generation.decode_order expects one of 'confidence', "
+                                       "'left_to_right', got 'random'"),
 ])
 def test_bad_values_name_the_override_and_the_expected_type(item, message):
     with pytest.raises(ValueError) as e:

@@ -152,6 +152,24 @@ def test_choice_temperature_randomises_which_tokens_are_kept():
     np.testing.assert_array_equal(out1, 2)
 
 
+def test_left_to_right_order_keeps_the_earliest_positions():
+    """`order="left_to_right"`: a step keeps the earliest predicted positions whatever their
+    confidence (here confidence rises with position, so "confidence" keeps the latest): the
+    masked positions are a suffix of each row's valid ones, as many as the schedule says."""
+    lengths = np.array([7, 10, 3])
+    steps = 5
+    expected = _schedule(lengths, steps)
+    out, seen = _decode_recorded(lengths, steps, order="left_to_right")
+    for s, ids in enumerate(seen):
+        is_mask = ids[:3] == K
+        for b in range(3):
+            suffix = (np.arange(10) >= lengths[b] - expected[s, b]) & (np.arange(10) < lengths[b])
+            np.testing.assert_array_equal(is_mask[b], suffix, err_msg=f"step {s} row {b}")
+    assert np.all(out[np.arange(10)[None] < lengths[:, None]] == 2)
+    with pytest.raises(ValueError, match="order: expected one of confidence, left_to_right"):
+        _decode_recorded(lengths, steps, order="random")
+
+
 def test_equal_lengths_shares_the_first_unconditioned_pass():
     """Same codes as the plain decode; the first call gets B + 1 rows, the others 2B."""
     shapes = []
@@ -263,7 +281,7 @@ def test_generation_config_keywords_are_the_samplers_parameters():
                        (sampling.residual_decode, g.residual_kwargs())):
         assert set(kwargs) <= set(inspect.signature(fn).parameters), fn.__name__
     assert g.base_kwargs() == dict(steps=3, cond_scale=2.5, temperature=0.5, topk_ratio=0.8,
-                                   gumbel=False, choice_temperature=0.0)
+                                   gumbel=False, choice_temperature=0.0, order="confidence")
     assert g.residual_kwargs() == dict(cond_scale=1.5, temperature=0.5, topk_ratio=0.8)
     assert hash(g) == hash(GenerationConfig(steps=3, cond_scale=2.5, res_cond_scale=1.5,
                                             temperature=0.5, topk_ratio=0.8,

@@ -53,6 +53,9 @@ def test_stage_configs_are_checked_against_the_run(tmp_path):
     (final / "config.json").write_text(json.dumps(edited))
     with pytest.raises(ValueError, match=r"data.max_motion_length: run 196, mask 100"):
         run_dir.check_stage_configs(tmp_path, config)
+    (final / "config.json").write_text(json.dumps(config.replace(
+        transformer={"dropout": 0.0}).to_dict()))  # a training-only field: its own
+    run_dir.check_stage_configs(tmp_path, config)
 
 
 def test_a_stage_round_trips_and_a_missing_one_is_named(tmp_path):
@@ -111,3 +114,9 @@ def test_each_stage_checks_only_the_sections_it_depends_on(tmp_path):
         run_dir.check_stage_config(tmp_path, "length",
                                    config.replace(transformer={"latent_dim": 192}))
     assert not (tmp_path / "length").exists()  # refused before anything was written
+    # The regularisers act only in training: a stage may take its own dropout rates, and the
+    # run still loads its stages against its config.
+    run_dir.check_stage_config(tmp_path, "length", config.replace(
+        transformer={"dropout": 0.0, "cond_drop_prob": 0.3, "res_cond_drop_prob": 0.0}))
+    assert json.loads((tmp_path / "length" / "config.json").read_text())[
+        "transformer"]["dropout"] == 0.0
