@@ -77,7 +77,7 @@ def train_step_fn(config, stage, batch_size) -> tuple[Callable[[], None], float]
     """The jitted masked ("mask") or residual ("res") transformer step as a no-argument call
     (state fed back inside; blocks), and XLA's FLOP count of one step."""
     model = build_stage_model(stage, config, TEXT_DIM, seed=0)
-    tr = config.transformer_train
+    tr = config.stage_train(stage)
     model_def, state = init_state(model, tr)
     step = make_transformer_step(model_def, stage, config, TEXT_DIM)
     n, q, k = config.data.max_motion_length // 4, config.vq.num_quantizers, config.vq.num_codes

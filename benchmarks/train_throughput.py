@@ -57,8 +57,8 @@ def _vq_case(config: Config):
 
 def _transformer_case(config: Config, stage: str):
     model = build_stage_model(stage, config, TEXT_DIM, seed=0)
-    model_def, state = init_state(model, config.transformer_train)
-    b = config.transformer_train.batch_size
+    model_def, state = init_state(model, config.stage_train(stage))
+    b = config.stage_train(stage).batch_size
     n = config.data.max_motion_length // config.data.unit_length
     q, k = config.vq.num_quantizers, config.vq.num_codes
     rng = np.random.default_rng(0)
@@ -69,7 +69,7 @@ def _transformer_case(config: Config, stage: str):
              "cond": rng.normal(size=(b, TEXT_DIM)).astype(np.float32),
              "frames": lengths * config.data.unit_length}
     return make_transformer_step(model_def, stage, config, TEXT_DIM), state, batch, \
-        config.transformer_train
+        config.stage_train(stage)
 
 
 def run_stage(stage: str, config: Config, repeats: int, peak_gflops: float) -> dict:

@@ -39,10 +39,18 @@ def get_config() -> Config:
                                keep_checkpoints=8),
         transformer=TransformerConfig(latent_dim=128, num_layers=3, num_heads=4, ff_dim=256,
                                       dropout=0.1),
+        # The residual transformer and the length estimator.
         transformer_train=TransformerTrainConfig(batch_size=32, num_steps=5_000,
                                                  warmup_steps=200, lr_milestones=(4_000,),
                                                  learning_rate=1e-3, log_every=50,
                                                  checkpoint_every=1000, eval_every=1000),
+        # The masked transformer: its gait's rhythm needs the steps (walks passing on val 0.07
+        # at 5000 steps; 0.30 at 22000, the shipped 30000-step model's 0.50 within the interval
+        # of 30 walks), and 12000 at lr 1e-3 (x0.1 at 6000 instead: 0.10). 19 min on 2 cores,
+        # the generator's stages 51 min in all (docs/quality.md).
+        mask_train=TransformerTrainConfig(batch_size=32, num_steps=22_000, warmup_steps=200,
+                                          lr_milestones=(12_000,), learning_rate=1e-3,
+                                          log_every=50, checkpoint_every=1000, eval_every=2000),
         # Guidance 2 instead of 4: chosen on the val split (benchmarks/quality.py
         # --sweep-sampling): FID 0.034 against 0.238, walks passing the gait check 0.47 against
         # 0.41, top-3 the same. Choice temperature 0 (MoMask's re-masking rule): with the

@@ -290,6 +290,10 @@ def test_set_overrides_reach_every_training_stage(tmp_path, capsys, monkeypatch,
     (["train-mask", "--data", "T", "--workdir", "T/w", "--set", "transformer.num_heads=5"],
      "--set transformer.num_heads=5: config transformer.latent_dim: expected a multiple of "
      "num_heads=5"),
+    (["train-mask", "--config", "small", "--data", "T", "--workdir", "T/w", "--set",
+      "transformer_train.num_steps=30000"], "--set transformer_train.num_steps=30000: "
+     "train-mask trains with mask_train (set by --config small), not transformer_train; use "
+     "--set mask_train.FIELD=VALUE"),
     (["demo", "--out", "T/d", "--set", "tcc.similarity=dot"],
      "--set tcc.similarity=dot: tcc.similarity expects one of 'l2', 'cosine', got 'dot'"),
     (["generate", "walk", "--run", "RUN", "--length", "40", "--out", "T/o", "--set",

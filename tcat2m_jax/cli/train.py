@@ -62,7 +62,15 @@ def _load_config(args: argparse.Namespace):
     config = load_config(args.config)
     if getattr(args, "steps", None) is not None:  # warm-up and milestones scale with it
         config = config.with_steps(args.steps)
-    return apply_sets(args, config)
+    config = apply_sets(args, config)
+    if getattr(args, "command", None) == "train-mask" and config.mask_train is not None:
+        unread = [str(o) for o in getattr(args, "set", None) or []
+                  if o.section == "transformer_train"]
+        if unread:  # would be silently ignored: the masked transformer reads mask_train
+            raise CLIError(f"{' '.join(unread)}: train-mask trains with mask_train (set by "
+                           f"--config {args.config}), not transformer_train; use --set "
+                           "mask_train.FIELD=VALUE")
+    return config
 
 
 def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
@@ -85,6 +93,8 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
         if not _out_of_memory(e):
             raise
         section = _BATCH_SECTION.get(args.command, "vq_train")
+        if args.command == "train-mask" and config.mask_train is not None:
+            section = "mask_train"  # the masked transformer's own schedule
         size = getattr(getattr(config, section), "batch_size", "?")
         print(f"tcat2m: error: {args.command}: the device ran out of memory at "
               f"{section}.batch_size={size} ({type(e).__name__}: "

@@ -456,6 +456,9 @@ class Config:
     vq_train: VQTrainConfig = field(default_factory=VQTrainConfig)
     transformer: TransformerConfig = field(default_factory=TransformerConfig)
     transformer_train: TransformerTrainConfig = field(default_factory=TransformerTrainConfig)
+    # The masked transformer's own schedule (the official trainers take one each); None: it
+    # trains with `transformer_train`, as the residual transformer and the length estimator do.
+    mask_train: TransformerTrainConfig | None = None
     generation: GenerationConfig = field(default_factory=GenerationConfig)
     text: TextConfig = field(default_factory=TextConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -475,8 +478,20 @@ class Config:
                     "lr_milestones": tuple(sorted({min(int(round(m * ratio)), steps)
                                                    for m in section.lr_milestones}))}
 
-        return self.replace(vq_train=scaled(self.vq_train),
-                            transformer_train=scaled(self.transformer_train))
+        out = self.replace(vq_train=scaled(self.vq_train),
+                           transformer_train=scaled(self.transformer_train))
+        if self.mask_train is not None:
+            out = out.replace(mask_train=scaled(self.mask_train))
+        return out
+
+    def stage_train(self, stage: str) -> TransformerTrainConfig:
+        """The training section of a transformer stage ("mask", "res", "length"): `mask_train`
+        for the masked transformer when it is set, else `transformer_train`."""
+        if stage not in ("mask", "res", "length"):
+            raise ValueError(f"stage: expected 'mask', 'res' or 'length', got {stage!r}")
+        if stage == "mask" and self.mask_train is not None:
+            return self.mask_train
+        return self.transformer_train
 
     def replace(self, **sections: Any) -> Config:
         """`cfg.replace(vq_train={"num_steps": 10})`: update fields of sections by dict."""
@@ -484,6 +499,8 @@ class Config:
         for name, value in sections.items():
             current = getattr(self, name)
             if isinstance(value, dict):
+                if current is None:  # an unset optional section starts from what it stands for
+                    current = OPTIONAL_SECTIONS[name][1](self)
                 value = dataclasses.replace(current, **value)
             updates[name] = value
         return dataclasses.replace(self, **updates)
@@ -504,7 +521,7 @@ class Config:
                 continue
             value = d[f.name]
             if isinstance(value, dict):
-                section_cls = type(getattr(cls(), f.name))
+                section_cls = section_types()[f.name]
                 known = {sf.name: sf for sf in dataclasses.fields(section_cls)}
                 unknown = set(value) - set(known)
                 if unknown:
@@ -513,6 +530,20 @@ class Config:
                 value = section_cls(**value)
             sections[f.name] = value
         return cls(**sections)
+
+
+# Sections that may be None: their type, and what an unset one stands for.
+OPTIONAL_SECTIONS: dict[str, tuple[type, Any]] = {
+    "mask_train": (TransformerTrainConfig, lambda c: c.transformer_train),
+}
+
+
+def section_types() -> dict[str, type]:
+    """Every section of `Config` by name: its dataclass (the optional ones' too)."""
+    default = Config()
+    kinds = {f.name: type(getattr(default, f.name)) for f in dataclasses.fields(Config)
+             if dataclasses.is_dataclass(getattr(default, f.name))}
+    return {**kinds, **{name: kind for name, (kind, _) in OPTIONAL_SECTIONS.items()}}
 
 
 def load_config(name_or_path: str) -> Config:

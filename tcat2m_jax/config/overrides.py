@@ -18,7 +18,7 @@ import types
 import typing
 from typing import Any, Literal, NamedTuple
 
-from tcat2m_jax.config import Config
+from tcat2m_jax.config import Config, section_types
 
 __all__ = ["Override", "apply_overrides", "parse_set"]
 
@@ -41,12 +41,6 @@ def parse_set(text: str) -> Override:
     if not eq or not dot or not section or not field or "." in field:
         raise ValueError(f"--set {text}: expected section.field=value (e.g. vq.width=256)")
     return Override(section, field, value.strip())
-
-
-def _sections() -> dict[str, type]:
-    default = Config()
-    return {f.name: type(getattr(default, f.name)) for f in dataclasses.fields(Config)
-            if dataclasses.is_dataclass(getattr(default, f.name))}
 
 
 def _describe(kind: Any) -> str:
@@ -103,7 +97,7 @@ def apply_overrides(config: Config, overrides: typing.Sequence[Override], *,
                     sections: typing.Sequence[str] | None = None) -> Config:
     """`config` with every override applied in order (a later one wins); `sections`: the only
     sections that may be set (None: all)."""
-    known = _sections()
+    known = section_types()
     changes: dict[str, dict[str, Any]] = {}
     for item in overrides:
         allowed = list(known) if sections is None else list(sections)

@@ -23,12 +23,13 @@ run is the one its config names (`text_encoder_for`).
 
 Each stage depends on some sections of the config only (`STAGE_SECTIONS`): the tokenizer on
 data, tcc, vq, vq_train; the transformer stages on data, vq, transformer, transformer_train,
-text. `check_stage_config` (before a stage trains) checks just those: against the stage's own
-record `W/<stage>/config.json` when it was started (a resumed stage keeps its settings), and the
-sections two stages share and that shape the models (`MODEL_SECTIONS`) against the other stages
-already trained, but for the fields that act only in training (`TRAINING_ONLY_FIELDS`: the
-transformers' dropout rates). So a stage not trained yet may take its own training settings
-(three masked transformer recipes on one tokenizer), and each stage records what it used.
+text (the masked transformer also on its own `mask_train`). `check_stage_config` (before a
+stage trains) checks just those: against the stage's own record `W/<stage>/config.json` when it
+was started (a resumed stage keeps its settings), and the sections two stages share and that
+shape the models (`MODEL_SECTIONS`) against the other stages already trained, but for the
+fields that act only in training (`TRAINING_ONLY_FIELDS`: the transformers' dropout rates). So
+a stage not trained yet may take its own training settings (three masked transformer recipes
+on one tokenizer), and each stage records what it used.
 """
 
 from __future__ import annotations
@@ -53,13 +54,15 @@ from tcat2m_jax.store.final import restore_final, save_final_state, write_final
 # Fields a resumed run may change (training longer is still exact: schedules use milestones).
 # What a resumed stage may change: how long it trains and what it keeps or logs on the way
 # (none of them changes a step's result).
-RESUMABLE_FIELDS = tuple(f"{section}.{field}" for section in ("vq_train", "transformer_train")
+RESUMABLE_FIELDS = tuple(f"{section}.{field}"
+                         for section in ("vq_train", "transformer_train", "mask_train")
                          for field in ("num_steps", "keep_checkpoints", "log_every"))
 # The config sections a stage's training reads.
 _TRANSFORMER_SECTIONS = ("data", "vq", "transformer", "transformer_train", "text")
 STAGE_SECTIONS: dict[str, tuple[str, ...]] = {
     "vq": ("data", "tcc", "vq", "vq_train"),
     **{stage: _TRANSFORMER_SECTIONS for stage in STAGES},
+    "mask": (*_TRANSFORMER_SECTIONS, "mask_train"),  # its own schedule when set
 }
 # What `tcat2m train-evaluator` reads: a tokenizer or transformer setting never blocks resuming it.
 EVALUATOR_SECTIONS = ("data", "evaluator")

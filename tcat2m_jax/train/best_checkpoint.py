@@ -99,7 +99,7 @@ def fid_keeper(stage: str, config: Config, model_def, val_set, val_dataset, work
     vq_mean = np.asarray(vq_model.mean[...], np.float32)[None, None]
     vq_std = np.asarray(vq_model.std[...], np.float32)[None, None]
     g, vq = config.generation, config.vq
-    bs = config.transformer_train.batch_size
+    bs = config.stage_train(stage).batch_size
     gt = _gt_embeddings(val_dataset, evaluator_run, bs)
     gt_stats = metrics.activation_statistics(gt)
 

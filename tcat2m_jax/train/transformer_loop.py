@@ -99,7 +99,7 @@ def _train_stage(stage: str, config: Config, *, data_dir, workdir, progress: boo
 def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, progress: bool,
                   devices, evaluator_run) -> dict[str, Any]:
     check_stage_config(workdir, stage, config)
-    tr = config.transformer_train
+    tr = config.stage_train(stage)
     mesh = data_mesh(devices)
     check_batch_divisible(tr.batch_size, mesh)
     train_set, val_set = _token_sets(config, data_dir, workdir)

@@ -126,7 +126,7 @@ def make_transformer_step(model_def: ModelDef, stage: Stage, config: Config, tex
     with `mesh`, the state replicated and every batch array split over the `data` axis."""
     return make_train_step(transformer_objective, model_def=model_def,
                            model_key=transformer_model_key(stage, config, text_dim),
-                           train=config.transformer_train,
+                           train=config.stage_train(stage),
                            static=transformer_static(stage, config), mesh=mesh, donate=donate)
 
 

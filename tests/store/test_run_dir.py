@@ -106,6 +106,11 @@ def test_each_stage_checks_only_the_sections_it_depends_on(tmp_path):
                                          r"\(transformer_train.lr_milestones: saved \[123\], "
                                          r"given \[77\]\)"):
         run_dir.check_stage_config(tmp_path, "mask", res_cfg)
+    # The masked transformer's own section is its concern alone.
+    with pytest.raises(ValueError, match=r"mask_train: saved None"):
+        run_dir.check_stage_config(tmp_path, "mask", mask_cfg.replace(
+            mask_train={"learning_rate": 1e-4}))
+    run_dir.check_stage_config(tmp_path, "res", res_cfg.replace(mask_train={"num_steps": 5}))
     # The sections that shape the models must agree with the other stages.
     with pytest.raises(ValueError, match=r"the vq stage .* other vq settings .*vq.num_codes: "
                                          r"vq 512, given 64"):

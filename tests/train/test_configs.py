@@ -40,7 +40,7 @@ def test_unknown_preset_message():
 def test_every_schedule_of_a_preset_acts_within_its_steps():
     for name in ("tiny", "small", "humanml3d", "kit"):
         c = load_config(name)
-        for section in (c.vq_train, c.transformer_train):
+        for section in (c.vq_train, c.transformer_train, c.stage_train("mask")):
             assert all(m < section.num_steps for m in section.lr_milestones), name
             assert section.warmup_steps < section.num_steps, name
 
@@ -50,9 +50,32 @@ def test_with_steps_scales_warmup_and_milestones():
     assert (c.vq_train.num_steps, c.vq_train.warmup_steps, c.vq_train.lr_milestones) == \
         (800, 20, (600,))
     assert (c.transformer_train.num_steps, c.transformer_train.lr_milestones) == (800, (640,))
+    # The masked transformer's own schedule (22000 steps, x0.1 at 12000) scales with the rest.
+    assert (c.mask_train.num_steps, c.mask_train.warmup_steps, c.mask_train.lr_milestones) == \
+        (800, 7, (436,))
     assert load_config("tiny").with_steps(2).vq_train.lr_milestones == (2,)  # never past the end
     with pytest.raises(ValueError, match="steps: expected an integer >= 1"):
         c.with_steps(0)
+
+
+def test_the_masked_transformer_takes_its_own_schedule_when_one_is_set():
+    """`mask_train` (None: `transformer_train`) is the masked stage's training section only; a
+    `--set mask_train.FIELD` on a config without one starts from `transformer_train`."""
+    from tcat2m_jax.config.overrides import apply_overrides, parse_set
+
+    tiny = load_config("tiny")
+    assert tiny.mask_train is None
+    assert all(tiny.stage_train(s) is tiny.transformer_train for s in ("mask", "res", "length"))
+    c = apply_overrides(tiny, [parse_set("mask_train.num_steps=7")])
+    assert c.stage_train("mask").num_steps == 7 and c.transformer_train == tiny.transformer_train
+    assert c.stage_train("mask").batch_size == tiny.transformer_train.batch_size
+    assert c.stage_train("res") is c.transformer_train
+    assert Config.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    small = load_config("small")
+    assert (small.stage_train("mask").num_steps, small.stage_train("res").num_steps) == \
+        (22_000, 5_000)
+    with pytest.raises(ValueError, match="stage: expected 'mask', 'res' or 'length', got 'vq'"):
+        small.stage_train("vq")
 
 
 def test_the_residual_stage_drops_its_condition_at_its_own_rate():
@@ -82,10 +105,13 @@ def test_the_quality_config_trains_a_few_steps_of_every_stage(tmp_path):
     write_synthetic_dataset(data, clips_per_category=3, seed=4)
     every = {"checkpoint_every": 2, "eval_every": 2, "log_every": 1}
     config = load_config("small").with_steps(2).replace(
-        vq_train={**every, "eval_windows": 8}, transformer_train=every)
+        vq_train={**every, "eval_windows": 8}, transformer_train=every,
+        mask_train={**every, "num_steps": 3})
     for fn in (train_vq, train_mask, train_res, train_length):
         summary = fn(config, data_dir=data, workdir=run, progress=False)
-        assert summary["final_step"] == 2 and not summary["interrupted"]
+        # The masked transformer trains with its own section (mask_train), the rest with theirs.
+        assert summary["final_step"] == (3 if fn is train_mask else 2)
+        assert not summary["interrupted"]
     assert json.loads((run / "res" / "config.json").read_text())["name"] == "small"
     motions = tcat2m_jax.load(run).generate(["a person walks forward"], lengths=[40], seed=0)
     features, joints = motions.motion(0)
