@@ -63,7 +63,7 @@ def _load_config(args: argparse.Namespace):
     if getattr(args, "steps", None) is not None:  # warm-up and milestones scale with it
         config = config.with_steps(args.steps)
     config = apply_sets(args, config)
-    if getattr(args, "command", None) == "train-mask" and config.mask_train is not None:
+    if _train_section(getattr(args, "command", None), config) == "mask_train":
         unread = [str(o) for o in getattr(args, "set", None) or []
                   if o.section == "transformer_train"]
         if unread:  # would be silently ignored: the masked transformer reads mask_train
@@ -92,9 +92,7 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
     except Exception as e:  # noqa: BLE001 - only an out-of-memory is answered here
         if not _out_of_memory(e):
             raise
-        section = _BATCH_SECTION.get(args.command, "vq_train")
-        if args.command == "train-mask" and config.mask_train is not None:
-            section = "mask_train"  # the masked transformer's own schedule
+        section = _train_section(args.command, config)
         size = getattr(getattr(config, section), "batch_size", "?")
         print(f"tcat2m: error: {args.command}: the device ran out of memory at "
               f"{section}.batch_size={size} ({type(e).__name__}: "
@@ -117,6 +115,14 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
 _BATCH_SECTION = {"train-vq": "vq_train", "train-mask": "transformer_train",
                   "train-res": "transformer_train", "train-length": "transformer_train",
                   "train-evaluator": "evaluator"}
+
+
+def _train_section(command: str | None, config) -> str:
+    """The config section whose batch size and schedule `command` trains with (the masked
+    transformer's own `mask_train` when the config sets one)."""
+    if command == "train-mask" and config.mask_train is not None:
+        return "mask_train"
+    return _BATCH_SECTION.get(command, "vq_train")
 
 
 def _out_of_memory(error: BaseException) -> bool:

@@ -503,9 +503,11 @@ def test_an_edited_stage_meta_json_names_the_file_and_the_stage(tmp_path, meta, 
 # -- out of memory ----------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("command", ["train-vq", "train-mask"])
+@pytest.mark.parametrize("command, preset, section", [
+    ("train-vq", "tiny", "vq_train"), ("train-mask", "tiny", "transformer_train"),
+    ("train-mask", "small", "mask_train")])  # small: the masked transformer's own section
 def test_training_out_of_memory_is_one_line_saying_what_to_lower(tmp_path, capsys, monkeypatch,
-                                                                  command):
+                                                                  command, preset, section):
     import jax
 
     from tcat2m_jax.train import transformer_loop, vq_loop
@@ -519,10 +521,10 @@ def test_training_out_of_memory_is_one_line_saying_what_to_lower(tmp_path, capsy
 
     module, name = (vq_loop, "train_vq") if command == "train-vq" else \
         (transformer_loop, "train_mask")
-    section = "vq_train" if command == "train-vq" else "transformer_train"
     for fn in (host_oom, device_oom):
         monkeypatch.setattr(module, name, fn)
-        rc, err = _run([command, "--data", tmp_path, "--workdir", tmp_path / "w"], capsys)
+        rc, err = _run([command, "--config", preset, "--data", tmp_path, "--workdir",
+                        tmp_path / "w"], capsys)
         assert rc == 1 and len(err.strip().splitlines()) == 1
         assert f"{command}: the device ran out of memory at {section}.batch_size=" in err
         assert f"lower it with --set {section}.batch_size=N" in err
