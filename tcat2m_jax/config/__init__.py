@@ -515,13 +515,13 @@ class Config:
         if not isinstance(d, dict):
             raise ValueError(f"expected a JSON object of config sections, got "
                              f"{type(d).__name__}")
-        sections = {}
+        sections, kinds = {}, section_types()
         for f in dataclasses.fields(cls):
             if f.name not in d:
                 continue
             value = d[f.name]
             if isinstance(value, dict):
-                section_cls = section_types()[f.name]
+                section_cls = kinds[f.name]
                 known = {sf.name: sf for sf in dataclasses.fields(section_cls)}
                 unknown = set(value) - set(known)
                 if unknown:

@@ -204,14 +204,16 @@ def masked_inpaint(key: jax.Array, logits_fn: MaskLogitsFn, codes: Int[Array, "B
         pred = sample_logits(jax.random.fold_in(key, step), top_k_filter(logits, topk_ratio),
                              temperature=temperature, gumbel=gumbel).astype(jnp.int32)
         ids = jnp.where(is_mask, pred, ids)
-        probs = jax.nn.softmax(logits, axis=-1)
-        conf = jnp.take_along_axis(probs, pred[..., None], axis=-1)[..., 0]
-        if choice_temperature > 0:
-            anneal = choice_temperature * (1.0 - (step + 1) / steps)
-            noise = gumbel_noise(jax.random.fold_in(key, steps + step), conf.shape, conf.dtype)
-            conf = jnp.log(jnp.maximum(conf, 1e-20)) + anneal * noise
-        if order == "left_to_right":
-            conf = jnp.broadcast_to(-jnp.arange(n, dtype=jnp.float32), conf.shape)
+        if order == "left_to_right":  # the earliest positions rank highest, kept first
+            conf = jnp.broadcast_to(-jnp.arange(n, dtype=jnp.float32), pred.shape)
+        else:
+            probs = jax.nn.softmax(logits, axis=-1)
+            conf = jnp.take_along_axis(probs, pred[..., None], axis=-1)[..., 0]
+            if choice_temperature > 0:
+                anneal = choice_temperature * (1.0 - (step + 1) / steps)
+                noise = gumbel_noise(jax.random.fold_in(key, steps + step), conf.shape,
+                                     conf.dtype)
+                conf = jnp.log(jnp.maximum(conf, 1e-20)) + anneal * noise
         scores = jnp.where(is_mask, conf, jnp.inf)
         return ids, scores
 
