@@ -59,7 +59,9 @@ def repeats(codes: np.ndarray) -> tuple[float, int]:
 
 
 def summarise(references: dict, rows: list[dict]) -> dict:
-    """rows: {"category", "joints" [T, J, 3], optional "codes" [N, Q]} of one source."""
+    """rows: {"id", "category", "joints" [T, J, 3], optional "codes" [N, Q]} of one source.
+    Per category: the summary's rates and means, the period CV's median and p90, the base-layer
+    repeats, and per clip (`per_clip`, in split order) its id, measures and verdict."""
     checks = gait.MotionChecks(references, fps=20.0)
     out: dict = {}
     for row in rows:
@@ -78,8 +80,16 @@ def summarise(references: dict, rows: list[dict]) -> dict:
             reps = [repeats(r["codes"][:, 0]) for r in mine]
             entry["base_repeat_share"] = float(np.mean([r[0] for r in reps]))
             entry["base_longest_run_max"] = int(max(r[1] for r in reps))
+        entry["per_clip"] = [
+            {"id": r["id"], "pass": bool(m["passes"]["pass"]),
+             **{k: _finite(m["measures"][k]) for k in ("stride_hz", "stride_m", "period_cv")}}
+            for r, m in zip(mine, checks.gait[category], strict=True)]
         out[category] = entry
     return out
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
 
 
 def plot(path: Path, curves: list[tuple[str, dict[str, np.ndarray]]]) -> None:
@@ -127,9 +137,10 @@ def measure(args) -> dict:
         raise SystemExit(f"--data {data}: no walk or run clips in split {args.split!r}")
     truth = [np.load(data / "new_joints" / f"{c['id']}.npy")[: c["frames"]] for c in rows]
     if args.smoke:
-        sources = {"ground_truth": [{"category": c["category"], "joints": j}
+        sources = {"ground_truth": [{"id": c["id"], "category": c["category"], "joints": j}
                                     for c, j in zip(rows, truth, strict=True)],
-                   "stutter": [{"category": c["category"], "joints": gait.stuttered(j, fps=20.0)}
+                   "stutter": [{"id": c["id"], "category": c["category"],
+                                "joints": gait.stuttered(j, fps=20.0)}
                                for c, j in zip(rows, truth, strict=True)]}
         return {"split": args.split, "clips": len(rows), "references": _refs(references),
                 "sources": {k: summarise(references, v) for k, v in sources.items()}}
@@ -147,10 +158,10 @@ def measure(args) -> dict:
                                     key=jax.random.key(args.seed))
     gen = pipe.generate(texts, list(frames), seed=args.seed)
     made = {"reconstruction": rec, "true_base": base, "generated": gen}
-    sources = {"ground_truth": [{"category": c["category"], "joints": j}
+    sources = {"ground_truth": [{"id": c["id"], "category": c["category"], "joints": j}
                                 for c, j in zip(rows, truth, strict=True)]}
     for name, motions in made.items():
-        sources[name] = [{"category": c["category"], "joints": motions.motion(k)[1],
+        sources[name] = [{"id": c["id"], "category": c["category"], "joints": motions.motion(k)[1],
                           "codes": np.asarray(motions.codes[k])} for k, c in enumerate(rows)]
     if args.plot:
         runs = [k for k, c in enumerate(rows) if c["category"] == "run"][:5]
@@ -158,6 +169,7 @@ def measure(args) -> dict:
                                 {"ground_truth": truth[k], "reconstruction": rec.motion(k)[1],
                                  "generated": gen.motion(k)[1]}) for k in runs])
     return {"run": str(args.run), "split": args.split, "seed": args.seed, "clips": len(rows),
+            "captions": {c["id"]: c["text"] for c in rows},
             "generation": {k: getattr(pipe.config.generation, k)
                            for k in ("steps", "cond_scale", "res_cond_scale", "temperature",
                                      "topk_ratio", "choice_temperature", "decode_order")},
