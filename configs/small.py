@@ -31,8 +31,10 @@ def get_config() -> Config:
         # lr 3e-4 and no TCC loss: at lr 1e-3 the tokenizer's encoder output blew up (the
         # commitment loss to 1e13, then NaN) in every run, at step 3074 and 1950 with TCC (the
         # TCC regression exploded first), at 610 with its variance clamped, at 1322 without
-        # TCC (docs/quality.md). TCC stays off here: at small sizes it cost reconstruction and
-        # generation FID in the TCC experiment, and it is untested at this learning rate.
+        # TCC (docs/quality.md). TCC stays off here: at lr 3e-4 and weight 0.1 it trains (two
+        # spikes, no NaN) to a coarser tokenizer (val MPJPE 24.4 against 14.4 mm) whose base layer
+        # repeats its codes and no longer carries the gait's rhythm (walks passing on val with the
+        # true base layer 0.10 against 0.93, generated 0.07 against 0.30).
         vq_train=VQTrainConfig(batch_size=32, num_steps=8_000, warmup_steps=200, tcc_weight=0.0,
                                lr_milestones=(6_000,), learning_rate=3e-4, log_every=50,
                                checkpoint_every=1000, eval_every=500, eval_windows=128,
