@@ -161,3 +161,30 @@ def test_whole_clip_error_separates_the_trajectory_from_the_pose(bench):
     aligned, global_ = wce.errors_mm(gt + np.array([0.1, 0.0, 0.0]), gt)
     assert aligned == pytest.approx(0.0, abs=1e-9) and global_ == pytest.approx(100.0)
     assert wce.ROOT_CHANNELS["gt_root"] == slice(0, 3)
+
+
+def test_gait_rhythm_reports_each_clip_in_order_with_the_summary_it_makes(bench, tmp_path):
+    """`per_clip` is one entry per motion of the category, in the order given, its verdicts
+    the ones the pass rate counts: ground-truth walks pass, the same walks stuttered fail."""
+    from tcat2m_jax.data.synthetic import write_synthetic_dataset
+    from tcat2m_jax.eval import gait
+
+    rhythm = bench("gait_rhythm")
+    data = tmp_path / "data"
+    write_synthetic_dataset(data, clips_per_category=8, seed=3, categories=("walk", "run"))
+    train = rhythm.clips(data, "train")
+    joints = {c["id"]: np.load(data / "new_joints" / f"{c['id']}.npy") for c in train}
+    references = gait.category_references([(c["category"], joints[c["id"]]) for c in train],
+                                          fps=20.0)
+    walks = [c for c in train if c["category"] == "walk"][:4]
+    truth = rhythm.summarise(references, [{"id": c["id"], "category": "walk",
+                                           "joints": joints[c["id"]]} for c in walks])["walk"]
+    stutter = rhythm.summarise(references, [
+        {"id": c["id"], "category": "walk", "joints": gait.stuttered(joints[c["id"]], fps=20.0)}
+        for c in walks])["walk"]
+    for entry in (truth, stutter):
+        assert [c["id"] for c in entry["per_clip"]] == [c["id"] for c in walks]
+        assert entry["pass_rate"] == pytest.approx(np.mean([c["pass"] for c in entry["per_clip"]]))
+    assert all(c["pass"] for c in truth["per_clip"])
+    assert not any(c["pass"] for c in stutter["per_clip"])
+    assert all(c["period_cv"] > 0.1 for c in stutter["per_clip"])
