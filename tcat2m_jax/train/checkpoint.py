@@ -50,12 +50,15 @@ def state_bytes(tree: Any) -> int:
 
 
 def _join_orbax_threads(timeout: float = 120.0) -> None:
-    """Wait (at most `timeout` s) for orbax's background write threads of this process."""
+    """Wait (at most `timeout` s) for orbax's background write threads of this process. Orbax's
+    future threads re-raise their write's error from `join`: that error is the caller's to
+    report (`Checkpointer._fail`, `check`), so waiting never raises it a second time."""
     deadline = time.monotonic() + timeout
     for thread in threading.enumerate():
         if thread is not threading.current_thread() and \
                 type(thread).__module__.startswith("orbax."):
-            thread.join(max(0.0, deadline - time.monotonic()))
+            with contextlib.suppress(Exception):
+                thread.join(max(0.0, deadline - time.monotonic()))
 
 
 def _quiet_closed_loops() -> None:

@@ -204,3 +204,26 @@ def test_an_unnamed_full_disk_error_is_said_with_the_output_and_its_free_space(t
         "the disk is full (31560 requested")
     assert cli._one_line(OSError(errno.EACCES, "Permission denied", "x")) == \
         "x: Permission denied"
+
+
+def test_waiting_for_orbax_writers_does_not_raise_their_write_error_again():
+    """Orbax's future threads re-raise a failed write's error from `join`; the failure is
+    reported once, by the checkpointer, so the wait at close must not raise it over that
+    report (the disk-full run above raised orbax's ValueError instead, now and then)."""
+    import threading
+
+    from tcat2m_jax.train import checkpoint
+
+    done = threading.Event()
+
+    class Writer(threading.Thread):  # stands for orbax's `_SignalingThread`, still running
+        def join(self, timeout=None):
+            done.set()
+            super().join(timeout)
+            raise ValueError("RESOURCE_EXHAUSTED: No space left on device")
+
+    Writer.__module__ = "orbax.checkpoint._src.futures.future"
+    writer = Writer(target=done.wait)
+    writer.start()
+    checkpoint._join_orbax_threads(timeout=5.0)
+    assert done.is_set() and not writer.is_alive()
