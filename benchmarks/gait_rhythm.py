@@ -88,6 +88,12 @@ def summarise(references: dict, rows: list[dict]) -> dict:
     return out
 
 
+def _row(clip: dict, joints: np.ndarray, **extra) -> dict:
+    """One `summarise` row: the clip's id and category, its motion `joints [T, J, 3]`, `extra`
+    (e.g. `codes [N, Q]`)."""
+    return {"id": clip["id"], "category": clip["category"], "joints": joints, **extra}
+
+
 def _finite(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
@@ -137,10 +143,8 @@ def measure(args) -> dict:
         raise SystemExit(f"--data {data}: no walk or run clips in split {args.split!r}")
     truth = [np.load(data / "new_joints" / f"{c['id']}.npy")[: c["frames"]] for c in rows]
     if args.smoke:
-        sources = {"ground_truth": [{"id": c["id"], "category": c["category"], "joints": j}
-                                    for c, j in zip(rows, truth, strict=True)],
-                   "stutter": [{"id": c["id"], "category": c["category"],
-                                "joints": gait.stuttered(j, fps=20.0)}
+        sources = {"ground_truth": [_row(c, j) for c, j in zip(rows, truth, strict=True)],
+                   "stutter": [_row(c, gait.stuttered(j, fps=20.0))
                                for c, j in zip(rows, truth, strict=True)]}
         return {"split": args.split, "clips": len(rows), "references": _refs(references),
                 "sources": {k: summarise(references, v) for k, v in sources.items()}}
@@ -158,11 +162,10 @@ def measure(args) -> dict:
                                     key=jax.random.key(args.seed))
     gen = pipe.generate(texts, list(frames), seed=args.seed)
     made = {"reconstruction": rec, "true_base": base, "generated": gen}
-    sources = {"ground_truth": [{"id": c["id"], "category": c["category"], "joints": j}
-                                for c, j in zip(rows, truth, strict=True)]}
+    sources = {"ground_truth": [_row(c, j) for c, j in zip(rows, truth, strict=True)]}
     for name, motions in made.items():
-        sources[name] = [{"id": c["id"], "category": c["category"], "joints": motions.motion(k)[1],
-                          "codes": np.asarray(motions.codes[k])} for k, c in enumerate(rows)]
+        sources[name] = [_row(c, motions.motion(k)[1], codes=np.asarray(motions.codes[k]))
+                         for k, c in enumerate(rows)]
     if args.plot:
         runs = [k for k, c in enumerate(rows) if c["category"] == "run"][:5]
         plot(Path(args.plot), [(f"{rows[k]['id']}: {rows[k]['text']}",
