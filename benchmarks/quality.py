@@ -5,8 +5,9 @@ Run: `python benchmarks/quality.py [--smoke] [--config small] [--seeds 3] [--wor
 
 `--config NAME` (e.g. `small`, the CPU quality config): the benchmark-scale synthetic split
 (`--clips-per-category 300`, data seed `--data-seed`: 3600 clips, 360 test), the config's own
-evaluator, every stage of the config trained (each resumes from the work directory; the wall
-time of each stage is recorded, 0 when it was already trained), then the test split evaluated
+evaluator, every stage of the config trained (each in its own process, as its `tcat2m train-*`
+command runs it, resuming from the work directory; the wall time of each stage is recorded, 0
+when it was already trained), then the test split evaluated
 with `--repeats` repeats of 32 (R-precision, FID with its noise floor and the reconstruction's,
 MPJPE root-aligned and global, foot skating, the gait and jump checks) and, with
 `--sweep-sampling`, a grid of sampling settings evaluated on the *validation* split (never the
@@ -178,6 +179,33 @@ def _timed_stage(fn, *args, **kwargs) -> float:
     return time.perf_counter() - t0
 
 
+def _stage_in_child(fn, cache_dir: str | None, args: tuple, kwargs: dict) -> Any:
+    """What a fresh process runs: `fn(*args, **kwargs)` with the parent's compilation cache."""
+    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
+
+    if cache_dir:
+        enable_compilation_cache(cache_dir)
+    return fn(*args, **kwargs)
+
+
+def in_fresh_process(fn, *args, **kwargs) -> Any:
+    """`fn(*args, **kwargs)` in a new Python process (spawned, never forked: JAX is threaded),
+    returning its result and re-raising its exception here.
+
+    A training stage run after another in one long process steps slower than the same stage as
+    its own `tcat2m train-*` command (measured: the masked transformer 25.0 steps/s after a
+    tokenizer stage against 30.3 alone, docs/quality.md), so the config's stages are timed as a
+    user runs them."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    import jax
+
+    cache_dir = jax.config.jax_compilation_cache_dir
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(_stage_in_child, fn, cache_dir, args, kwargs).result()
+
+
 class StageTimes:
     """Wall seconds of each stage, kept in `path` (JSON) across resumed invocations: a stage
     that resumes adds its time to what the earlier invocations spent on it, one already done
@@ -272,14 +300,15 @@ def config_quality(args: argparse.Namespace) -> None:
     if not (data / "all.txt").is_file():
         times.run("data_s", write_synthetic_dataset, data, clips_per_category=clips,
                   seed=args.data_seed)
-    times.run("evaluator_s", train_evaluator, cfg, data_dir=data, workdir=ev_dir,
-              progress=not smoke)
-    evaluator = load_evaluator_run(ev_dir)
+    # Each stage in its own process, as `tcat2m train-*` runs it (`in_fresh_process`).
+    times.run("evaluator_s", in_fresh_process, train_evaluator, cfg, data_dir=data,
+              workdir=ev_dir, progress=not smoke)
     for name, fn in (("vq", train_vq), ("mask", train_mask), ("res", train_res),
                      ("length", train_length)):
-        kwargs = {"evaluator_run": evaluator} if name in ("mask", "res") else {}
-        times.run(f"{name}_s", fn, cfg, data_dir=data, workdir=run, progress=not smoke,
-                  **kwargs)
+        kwargs = {"evaluator_run": ev_dir} if name in ("mask", "res") else {}
+        times.run(f"{name}_s", in_fresh_process, fn, cfg, data_dir=data, workdir=run,
+                  progress=not smoke, **kwargs)
+    evaluator = load_evaluator_run(ev_dir)
     pipe = load(run)
     eval_config = dataclasses.replace(cfg.eval, repeats=repeats, batch_size=batch,
                                       diversity_times=min(cfg.eval.diversity_times, batch * 3),

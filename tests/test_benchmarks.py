@@ -137,6 +137,16 @@ def test_quality_summary_compares_arms_against_the_seed_interval(bench):
     assert rows["Phase accuracy (latents)"]["exceeds_interval"] is None  # no values
 
 
+def test_quality_times_a_stage_in_its_own_process_and_passes_back_result_and_error(bench):
+    import os
+
+    quality = bench("quality")
+    assert quality.in_fresh_process(os.getpid) != os.getpid()
+    assert quality.in_fresh_process(int, "ff", base=16) == 255
+    with pytest.raises(ValueError, match="invalid literal"):
+        quality.in_fresh_process(int, "not a number")
+
+
 def test_caption_ceiling_counts_ties_by_their_expected_share(bench):
     """Row i's true score is scores[i, i]. Row 0: alone on top; row 1: one above and two tied
     with it (ranks 2-4 in random order); row 2: three above."""
