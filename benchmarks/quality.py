@@ -1,7 +1,7 @@
 """Generation quality with a self-trained evaluator: a config's quality, and the TCC claim tested.
 
 Run: `python benchmarks/quality.py [--smoke] [--config small] [--seeds 3] [--workdir DIR]
-[--out FILE] [--markdown FILE]`. Prints one JSON document; `--markdown` also writes the table.
+[--set SECTION.FIELD=VALUE ...] [--out FILE] [--markdown FILE]`. Prints one JSON document; `--markdown` also writes the table.
 
 `--config NAME` (e.g. `small`, the CPU quality config): the benchmark-scale synthetic split
 (`--clips-per-category 300`, data seed `--data-seed`: 3600 clips, 360 test), the config's own
@@ -276,6 +276,7 @@ def config_quality(args: argparse.Namespace) -> None:
 
     import jax
 
+    from tcat2m_jax.config.overrides import apply_overrides, parse_set
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.eval.run_eval import evaluate_run, format_report
     from tcat2m_jax.pipeline import load
@@ -291,6 +292,10 @@ def config_quality(args: argparse.Namespace) -> None:
     if smoke:  # the pipeline end to end in seconds of training
         cfg = base_config(sizes(True, args)).replace(name=cfg.name)
         clips, repeats, batch = 6, 1, 8
+    try:
+        cfg = apply_overrides(cfg, [parse_set(text) for text in args.set])
+    except ValueError as e:
+        sys.exit(f"quality.py: {e}")
     root = Path(args.workdir or f"/tmp/tcat2m_quality_{cfg.name}")
     if not jax.config.jax_compilation_cache_dir:
         enable_compilation_cache(root / "xla")
@@ -339,7 +344,8 @@ def config_quality(args: argparse.Namespace) -> None:
                   f"{r['generation']['top3']['mean']:.3f} FID {r['generation']['fid']['mean']:.3f}"
                   f" checks {checks}", file=sys.stderr)
         pipe.config = base
-    doc = {"case": "config_quality", "config": cfg.name, "data": str(data),
+    doc = {"case": "config_quality", "config": cfg.name, "overrides": args.set,
+           "data": str(data),
            "clips_per_category": clips, "data_seed": args.data_seed, "eval_seed": args.eval_seed,
            "repeats": repeats, "candidates": batch, "timings": timings,
            "evaluator": evaluator.identity, "test": _summary_row(test),
@@ -377,11 +383,16 @@ def main() -> None:
         p.add_argument("--eval-seed", type=int, default=0, help="--config: evaluation seed")
         p.add_argument("--sweep-sampling", action="store_true",
                        help="--config: also evaluate a grid of sampling settings on val")
+        p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                       help="--config: override a field of the config, as `tcat2m train-*` "
+                            "--set does (repeatable; e.g. vq_train.seed=1)")
 
     args = _common.parse_args("TCC on/off quality experiment", extra)
     if args.config is not None:
         config_quality(args)
         return
+    if args.set:
+        sys.exit("quality.py: --set needs --config (the TCC experiment sets its own sizes)")
     from tcat2m_jax.data.synthetic import write_synthetic_dataset
     from tcat2m_jax.eval.run_eval import evaluate_run
     from tcat2m_jax.pipeline import load

@@ -147,6 +147,19 @@ def test_quality_times_a_stage_in_its_own_process_and_passes_back_result_and_err
         quality.in_fresh_process(int, "not a number")
 
 
+def test_quality_refuses_a_bad_set_before_it_writes_anything(bench, monkeypatch, tmp_path):
+    quality = bench("quality")
+    work = tmp_path / "work"
+    for argv, message in (
+            (["--config", "small", "--set", "vq.nope=1"], "vq has no field 'nope'"),
+            (["--config", "small", "--set", "vq_train.seed"], "expected section.field=value"),
+            (["--set", "vq.width=64"], "--set needs --config")):
+        monkeypatch.setattr(sys, "argv", ["quality.py", "--workdir", str(work), *argv])
+        with pytest.raises(SystemExit, match=re.escape(message)):
+            quality.main()
+    assert not work.exists()
+
+
 def test_caption_ceiling_counts_ties_by_their_expected_share(bench):
     """Row i's true score is scores[i, i]. Row 0: alone on top; row 1: one above and two tied
     with it (ranks 2-4 in random order); row 2: three above."""
