@@ -1,7 +1,8 @@
 """Generation quality with a self-trained evaluator: a config's quality, and the TCC claim tested.
 
 Run: `python benchmarks/quality.py [--smoke] [--config small] [--seeds 3] [--workdir DIR]
-[--set SECTION.FIELD=VALUE ...] [--out FILE] [--markdown FILE]`. Prints one JSON document; `--markdown` also writes the table.
+[--set SECTION.FIELD=VALUE ...] [--out FILE] [--markdown FILE]`. Prints one JSON document;
+`--markdown` also writes the table.
 
 `--config NAME` (e.g. `small`, the CPU quality config): the benchmark-scale synthetic split
 (`--clips-per-category 300`, data seed `--data-seed`: 3600 clips, 360 test), the config's own
