@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import _common
+from _fresh_process import in_fresh_process
 from _seed_stats import compare, seed_summary
 
 from tcat2m_jax.config import load_config
@@ -178,33 +179,6 @@ def _timed_stage(fn, *args, **kwargs) -> float:
     t0 = time.perf_counter()
     fn(*args, **kwargs)
     return time.perf_counter() - t0
-
-
-def _stage_in_child(fn, cache_dir: str | None, args: tuple, kwargs: dict) -> Any:
-    """What a fresh process runs: `fn(*args, **kwargs)` with the parent's compilation cache."""
-    from tcat2m_jax.runtime.compile_cache import enable_compilation_cache
-
-    if cache_dir:
-        enable_compilation_cache(cache_dir)
-    return fn(*args, **kwargs)
-
-
-def in_fresh_process(fn, *args, **kwargs) -> Any:
-    """`fn(*args, **kwargs)` in a new Python process (spawned, never forked: JAX is threaded),
-    returning its result and re-raising its exception here.
-
-    A training stage run after another in one long process steps slower than the same stage as
-    its own `tcat2m train-*` command (measured: the masked transformer 25.0 steps/s after a
-    tokenizer stage against 30.3 alone, docs/quality.md), so the config's stages are timed as a
-    user runs them."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    import jax
-
-    cache_dir = jax.config.jax_compilation_cache_dir
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return pool.submit(_stage_in_child, fn, cache_dir, args, kwargs).result()
 
 
 class StageTimes:

@@ -137,14 +137,71 @@ def test_quality_summary_compares_arms_against_the_seed_interval(bench):
     assert rows["Phase accuracy (latents)"]["exceeds_interval"] is None  # no values
 
 
-def test_quality_times_a_stage_in_its_own_process_and_passes_back_result_and_error(bench):
+def test_fresh_process_passes_back_result_and_error(bench):
     import os
 
-    quality = bench("quality")
-    assert quality.in_fresh_process(os.getpid) != os.getpid()
-    assert quality.in_fresh_process(int, "ff", base=16) == 255
+    fresh = bench("_fresh_process")
+    assert fresh.in_fresh_process(os.getpid) != os.getpid()
+    assert fresh.in_fresh_process(int, "ff", base=16) == 255
     with pytest.raises(ValueError, match="invalid literal"):
-        quality.in_fresh_process(int, "not a number")
+        fresh.in_fresh_process(int, "not a number")
+    with pytest.raises(RuntimeError, match=r"_exit: its process ended \(exit code 3\)"):
+        fresh.in_fresh_process(os._exit, 3)
+
+
+DRIVER = """
+import os, sys, time
+sys.path.insert(0, sys.argv[2])
+from _fresh_process import in_fresh_process
+
+def pid_then_sleep(path):
+    with open(path + ".tmp", "w") as f:
+        f.write(str(os.getpid()))
+    os.replace(path + ".tmp", path)
+    time.sleep(300)
+
+if __name__ == "__main__":
+    in_fresh_process(pid_then_sleep, sys.argv[1])
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent's reaping is left
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="reads /proc")
+def test_fresh_process_never_outlives_a_killed_parent(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import time
+
+    driver, pid_file = tmp_path / "driver.py", tmp_path / "child.pid"
+    driver.write_text(DRIVER)
+    child = None
+    parent = subprocess.Popen([sys.executable, str(driver), str(pid_file), str(BENCHMARKS)],
+                              env={**os.environ, "TCAT2M_JAX_MALLOC": "system"})
+    try:
+        deadline = time.monotonic() + 120
+        while not pid_file.is_file():
+            assert parent.poll() is None and time.monotonic() < deadline, "no child started"
+            time.sleep(0.2)
+        child = int(pid_file.read_text())
+        assert _alive(child)
+        os.kill(parent.pid, signal.SIGKILL)  # no chance to clean up: the child must notice
+        parent.wait(30)
+        deadline = time.monotonic() + 30
+        while _alive(child) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(child), "the child outlived its killed parent"
+    finally:
+        parent.kill()
+        if child is not None and _alive(child):
+            os.kill(child, signal.SIGKILL)
 
 
 def test_quality_refuses_a_bad_set_before_it_writes_anything(bench, monkeypatch, tmp_path):
