@@ -39,6 +39,9 @@ def get_config() -> Config:
                                lr_milestones=(6_000,), learning_rate=3e-4, log_every=50,
                                checkpoint_every=1000, eval_every=500, eval_windows=128,
                                keep_checkpoints=8),
+        # 3 layers: 6 (both transformers) at this schedule trained worse, the residual one not
+        # at all (masked val token accuracy 0.489 against 0.612 at 22000 steps, walks passing
+        # on val 0.03 against 0.30; docs/quality.md, "Depth").
         transformer=TransformerConfig(latent_dim=128, num_layers=3, num_heads=4, ff_dim=256,
                                       dropout=0.1),
         # The residual transformer and the length estimator.
