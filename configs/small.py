@@ -51,9 +51,10 @@ def get_config() -> Config:
                                                  checkpoint_every=1000, eval_every=1000),
         # The masked transformer: its gait's rhythm needs the steps (walks passing on val 0.07
         # at 5000 steps; 0.30 at 22000, the shipped 30000-step model's 0.50 within the interval
-        # of 30 walks), and 12000 at lr 1e-3 (x0.1 at 6000 instead: 0.10). On a second, fresh
-        # tokenizer: 0.03 (0.10 at 30000 steps): the run-to-run spread is wider than the steps'
-        # gain. The generator trains in 46 min on 2 cores (docs/quality.md).
+        # of 30 walks), and 12000 at lr 1e-3 (x0.1 at 6000 instead: 0.10). End to end on fresh
+        # tokenizers: 0.03 with seed 0, 0.43 with seed 1 (`--set vq_train.seed=1` ...): the
+        # seed-to-seed spread is wider than the steps' gain. The generator trains in 33 min on
+        # 2 cores (docs/quality.md).
         mask_train=TransformerTrainConfig(batch_size=32, num_steps=22_000, warmup_steps=200,
                                           lr_milestones=(12_000,), learning_rate=1e-3,
                                           log_every=50, checkpoint_every=1000, eval_every=2000),
