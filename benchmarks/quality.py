@@ -8,9 +8,9 @@ Run: `python benchmarks/quality.py [--smoke] [--config small] [--seeds 3] [--wor
 (`--clips-per-category 300`, data seed `--data-seed`: 3600 clips, 360 test), the config's own
 evaluator, every stage of the config trained (each in its own process, as its `tcat2m train-*`
 command runs it, resuming from the work directory; the wall time of each stage is recorded, 0
-when it was already trained), then the test split evaluated
-with `--repeats` repeats of 32 (R-precision, FID with its noise floor and the reconstruction's,
-MPJPE root-aligned and global, foot skating, the gait and jump checks) and, with
+when it was already trained), then the test split evaluated with `--repeats` repeats of 32
+(R-precision, FID with its noise floor and the reconstruction's, MPJPE root-aligned and global,
+foot skating, the gait and jump checks) and, with
 `--sweep-sampling`, a grid of sampling settings evaluated on the *validation* split (never the
 test split) to choose the config's generation defaults.
 
@@ -320,8 +320,8 @@ def config_quality(args: argparse.Namespace) -> None:
                   f" checks {checks}", file=sys.stderr)
         pipe.config = base
     doc = {"case": "config_quality", "config": cfg.name, "overrides": args.set,
-           "data": str(data),
-           "clips_per_category": clips, "data_seed": args.data_seed, "eval_seed": args.eval_seed,
+           "data": str(data), "clips_per_category": clips, "data_seed": args.data_seed,
+           "eval_seed": args.eval_seed,
            "repeats": repeats, "candidates": batch, "timings": timings,
            "evaluator": evaluator.identity, "test": _summary_row(test),
            "shuffled_prompts": {k: test["shuffled_prompts"][k]
