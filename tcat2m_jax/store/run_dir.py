@@ -23,7 +23,8 @@ run is the one its config names (`text_encoder_for`).
 
 Each stage depends on some sections of the config only (`STAGE_SECTIONS`): the tokenizer on
 data, tcc, vq, vq_train; the transformer stages on data, vq, transformer, transformer_train,
-text (the masked transformer also on its own `mask_train`). `check_stage_config` (before a
+text (the masked transformer on its own `mask_train` instead of `transformer_train` when the
+config sets one: `stage_sections`). `check_stage_config` (before a
 stage trains) checks just those: against the stage's own record `W/<stage>/config.json` when it
 was started (a resumed stage keeps its settings), and the sections two stages share and that
 shape the models (`MODEL_SECTIONS`) against the other stages already trained, but for the
@@ -157,6 +158,16 @@ def _stage_config_dict(workdir: Path, stage: str) -> tuple[dict[str, Any], Path]
     return None
 
 
+def stage_sections(stage: str, config: Config) -> tuple[str, ...]:
+    """The sections `stage` reads with `config`: `STAGE_SECTIONS`, but the masked stage with its
+    own `mask_train` does not read `transformer_train` (so a run whose `transformer_train` was
+    set resumes its masked stage, where `--set transformer_train...` is refused)."""
+    own = STAGE_SECTIONS[stage]
+    if stage == "mask" and config.mask_train is not None:
+        return tuple(k for k in own if k != "transformer_train")
+    return own
+
+
 def check_stage_config(workdir: str | Path, stage: str, config: Config) -> None:
     """Before training `stage` ("vq", "mask", "res", "length") in `workdir`: `ValueError`
     naming the fields when the sections the stage depends on differ from those it was started
@@ -169,7 +180,7 @@ def check_stage_config(workdir: str | Path, stage: str, config: Config) -> None:
         raise ValueError(f"stage: expected one of {sorted(STAGE_SECTIONS)}, got {stage!r}")
     given = json.loads(json.dumps(run_config_dict(config)))
     defaults = config_defaults()
-    own = STAGE_SECTIONS[stage]
+    own = stage_sections(stage, config)
     record = stage_record(workdir, stage)
     started = None
     if record.is_file():

@@ -80,6 +80,26 @@ def test_a_stage_round_trips_and_a_missing_one_is_named(tmp_path):
         run_dir.load_run(tmp_path)
 
 
+def test_a_masked_stage_with_its_own_schedule_ignores_transformer_train(tmp_path):
+    # A run started with `transformer_train` set (quality.py --set transformer_train.seed=1):
+    # `train-mask --config small` refuses `--set transformer_train...`, so the masked stage
+    # must resume without it.
+    config = Config().replace(mask_train={"num_steps": 20})
+    started = config.replace(transformer_train={"seed": 1})
+    run_dir.check_stage_config(tmp_path, "vq", config)
+    run_dir.check_stage_config(tmp_path, "mask", started)
+    run_dir.check_stage_config(tmp_path, "mask", config.replace(mask_train={"num_steps": 30}))
+    assert json.loads((tmp_path / "mask" / "config.json").read_text())[
+        "mask_train"]["num_steps"] == 30
+    with pytest.raises(ValueError, match=r"mask_train.seed: saved 0, given 2"):
+        run_dir.check_stage_config(tmp_path, "mask", config.replace(mask_train={"seed": 2}))
+    # Without its own section the masked stage trains with transformer_train, and checks it.
+    plain = tmp_path / "plain"
+    run_dir.check_stage_config(plain, "mask", Config().replace(transformer_train={"seed": 1}))
+    with pytest.raises(ValueError, match=r"transformer_train.seed: saved 1, given 0"):
+        run_dir.check_stage_config(plain, "mask", Config())
+
+
 def test_each_stage_checks_only_the_sections_it_depends_on(tmp_path):
     config = Config()
     run_dir.check_stage_config(tmp_path, "vq", config)
