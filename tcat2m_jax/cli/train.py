@@ -112,16 +112,15 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
     return 0
 
 
-_BATCH_SECTION = {"train-vq": "vq_train", "train-mask": "transformer_train",
-                  "train-res": "transformer_train", "train-length": "transformer_train",
-                  "train-evaluator": "evaluator"}
+_BATCH_SECTION = {"train-vq": "vq_train", "train-res": "transformer_train",
+                  "train-length": "transformer_train", "train-evaluator": "evaluator"}
 
 
 def _train_section(command: str | None, config) -> str:
     """The config section whose batch size and schedule `command` trains with (the masked
     transformer's own `mask_train` when the config sets one)."""
-    if command == "train-mask" and config.mask_train is not None:
-        return "mask_train"
+    if command == "train-mask":
+        return config.stage_train_section("mask")
     return _BATCH_SECTION.get(command, "vq_train")
 
 

@@ -484,14 +484,18 @@ class Config:
             out = out.replace(mask_train=scaled(self.mask_train))
         return out
 
-    def stage_train(self, stage: str) -> TransformerTrainConfig:
-        """The training section of a transformer stage ("mask", "res", "length"): `mask_train`
-        for the masked transformer when it is set, else `transformer_train`."""
+    def stage_train_section(self, stage: str) -> str:
+        """The name of the training section of a transformer stage ("mask", "res", "length"):
+        "mask_train" for the masked transformer when it is set, else "transformer_train"."""
         if stage not in ("mask", "res", "length"):
             raise ValueError(f"stage: expected 'mask', 'res' or 'length', got {stage!r}")
         if stage == "mask" and self.mask_train is not None:
-            return self.mask_train
-        return self.transformer_train
+            return "mask_train"
+        return "transformer_train"
+
+    def stage_train(self, stage: str) -> TransformerTrainConfig:
+        """The training section of a transformer stage (`stage_train_section`)."""
+        return getattr(self, self.stage_train_section(stage))
 
     def replace(self, **sections: Any) -> Config:
         """`cfg.replace(vq_train={"num_steps": 10})`: update fields of sections by dict."""

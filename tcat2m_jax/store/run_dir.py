@@ -163,7 +163,7 @@ def stage_sections(stage: str, config: Config) -> tuple[str, ...]:
     own `mask_train` does not read `transformer_train` (so a run whose `transformer_train` was
     set resumes its masked stage, where `--set transformer_train...` is refused)."""
     own = STAGE_SECTIONS[stage]
-    if stage == "mask" and config.mask_train is not None:
+    if stage != "vq" and config.stage_train_section(stage) == "mask_train":
         return tuple(k for k in own if k != "transformer_train")
     return own
 
