@@ -50,11 +50,12 @@ def get_config() -> Config:
                                                  learning_rate=1e-3, log_every=50,
                                                  checkpoint_every=1000, eval_every=1000),
         # The masked transformer: its gait's rhythm needs the steps (walks passing on val 0.07
-        # at 5000 steps; 0.30 at 22000, the shipped 30000-step model's 0.50 within the interval
-        # of 30 walks), and 12000 at lr 1e-3 (x0.1 at 6000 instead: 0.10). End to end on fresh
-        # tokenizers: 0.03 with seed 0, 0.43 with seed 1 (`--set vq_train.seed=1` ...): the
-        # seed-to-seed spread is wider than the steps' gain. The generator trains in 33 min on
-        # 2 cores (docs/quality.md).
+        # at 5000 steps, 0.30 at 22000 on one tokenizer), and 12000 at lr 1e-3 (x0.1 at 6000
+        # instead: 0.10). Three tokenizers give val walks 0.03 / 0.30 / 0.43 at 22000 steps and
+        # 0.10 / 0.50 / 0.63 at 30000; on one tokenizer two masked seeds give 0.63 and 0.37:
+        # the seeds spread wider than the steps gain. The shipped model is seed 1 (`--set
+        # vq_train.seed=1 ...`) at 30000 masked steps, chosen on val. The generator trains in
+        # 33 min on 2 cores, 40 at 30000 masked steps (docs/quality.md).
         mask_train=TransformerTrainConfig(batch_size=32, num_steps=22_000, warmup_steps=200,
                                           lr_milestones=(12_000,), learning_rate=1e-3,
                                           log_every=50, checkpoint_every=1000, eval_every=2000),
