@@ -61,6 +61,12 @@ def test_a_changed_tar_or_an_unknown_name_is_refused(packed, tmp_path):
 def test_every_shipped_model_verifies_and_generates(name, tmp_path):
     entry = shipped.shipped_models()[name]
     assert (shipped.MODELS_DIR / entry["file"]).stat().st_size == entry["bytes"] <= 25 * 2**20
-    pipe = tcat2m_jax.load(shipped.shipped_run(name, cache_dir=tmp_path))
+    run = shipped.shipped_run(name, cache_dir=tmp_path)
+    # The manifest describes the model it ships: its config, and the evaluator of the test
+    # report packed with it (a model replaced without its manifest entry fails here).
+    report = json.loads((run / "quality.json").read_text())
+    assert report["split"] == "test" and report["evaluator"]["weights_sha256"] in entry["quality"]
+    assert json.loads((run / "config.json").read_text())["name"] == entry["config"]
+    pipe = tcat2m_jax.load(run)
     features, joints = pipe.generate(["a person walks forward"], lengths=[40], seed=0).motion(0)
     assert features.shape == (40, 263) and np.isfinite(joints).all()
