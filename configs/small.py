@@ -52,7 +52,7 @@ def get_config() -> Config:
         # The masked transformer: its gait's rhythm needs the steps (walks passing on val 0.07
         # at 5000 steps, 0.30 at 22000 on one tokenizer), and 12000 at lr 1e-3 (x0.1 at 6000
         # instead: 0.10). Three tokenizers give val walks 0.03 / 0.30 / 0.43 at 22000 steps and
-        # 0.10 / 0.50 / 0.63 at 30000; on one tokenizer two masked seeds give 0.63 and 0.37:
+        # 0.10 / 0.50 / 0.63 at 30000; on one tokenizer four masked seeds give 0.37 to 0.63:
         # the seeds spread wider than the steps gain. The shipped model is seed 1 (`--set
         # vq_train.seed=1 ...`) at 30000 masked steps, chosen on val. The generator trains in
         # 33 min on 2 cores, 40 at 30000 masked steps (docs/quality.md).
