@@ -112,16 +112,13 @@ def _train(train_fn, args: argparse.Namespace, *, config=None, **kwargs) -> int:
     return 0
 
 
-_BATCH_SECTION = {"train-vq": "vq_train", "train-res": "transformer_train",
-                  "train-length": "transformer_train", "train-evaluator": "evaluator"}
-
-
 def _train_section(command: str | None, config) -> str:
-    """The config section whose batch size and schedule `command` trains with (the masked
-    transformer's own `mask_train` when the config sets one)."""
-    if command == "train-mask":
-        return config.stage_train_section("mask")
-    return _BATCH_SECTION.get(command, "vq_train")
+    """The config section whose batch size and schedule `command` trains with: a transformer
+    stage's `Config.stage_train_section`, the evaluator's own, else the tokenizer's."""
+    stage = (command or "").removeprefix("train-")
+    if stage in ("mask", "res", "length"):
+        return config.stage_train_section(stage)
+    return "evaluator" if stage == "evaluator" else "vq_train"
 
 
 def _out_of_memory(error: BaseException) -> bool:
