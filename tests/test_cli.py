@@ -308,7 +308,10 @@ def test_set_overrides_reach_every_training_stage(tmp_path, capsys, monkeypatch,
     (["eval", "--run", "RUN", "--data", "T", "--evaluator-run", "T", "--set",
       "eval.repeats=zero"], "--set eval.repeats=zero: eval.repeats expects an integer"),
     (["eval", "--run", "RUN", "--data", "T", "--evaluator-run", "T", "--set",
-      "generation.steps=3"], "section not settable here 'generation'; expected one of eval"),
+      "generation.steps=0"], "--set generation.steps=0: config generation.steps: expected in "
+                             "[1, 1000]"),
+    (["eval", "--run", "RUN", "--data", "T", "--evaluator-run", "T", "--set",
+      "vq.width=8"], "section not settable here 'vq'; expected one of eval, generation"),
 ])
 def test_bad_set_values_are_one_line_errors(bare_run, tmp_path, capsys, monkeypatch, argv,
                                             message):

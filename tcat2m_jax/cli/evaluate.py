@@ -10,6 +10,7 @@ from pathlib import Path
 from tcat2m_jax.cli import checks
 from tcat2m_jax.cli.checks import CLIError
 from tcat2m_jax.cli.options import (
+    add_generation_flags,
     add_run_flag,
     add_set_flag,
     apply_sets,
@@ -34,16 +35,31 @@ def _eval_config(args: argparse.Namespace, base, **paths):
 
 
 def _check_split(args: argparse.Namespace, config, **paths):
-    """The run's EvalConfig with the flags and `paths` applied, checked against the split's size
-    before anything heavy is loaded (`run_eval.check_protocol`)."""
+    """`(eval_config, settings)`: the run's EvalConfig with the flags and `paths` applied,
+    checked against the split's size before anything heavy is loaded
+    (`run_eval.check_protocol`), and the generation settings that `--set generation.FIELD=VALUE`
+    and the generation flags change (checked against the run's config; the flags win)."""
+    import dataclasses
+
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import check_protocol
 
-    config = apply_sets(args, config, sections=("eval",))  # --set eval.FIELD=VALUE
-    eval_config = _eval_config(args, config.eval, **paths)
+    changed = apply_sets(args, config, sections=("eval", "generation"))
+    eval_config = _eval_config(args, changed.eval, **paths)
     dataset = MotionDataset.load(args.data, config.data, args.split)
     check_protocol(len(dataset), eval_config, args.split)
-    return eval_config
+    settings = {f.name: getattr(changed.generation, f.name)
+                for f in dataclasses.fields(changed.generation)
+                if getattr(changed.generation, f.name) != getattr(config.generation, f.name)}
+    return eval_config, settings | checks.generation_settings(args, changed)
+
+
+def _pipeline(run: Path, settings: dict):
+    """The run's `Pipeline`, generating with `settings` in place of its config's."""
+    pipe = load_pipeline(run)
+    if settings:
+        pipe.config = pipe.config.replace(generation=settings)
+    return pipe
 
 
 def cmd_eval_self_trained(args: argparse.Namespace) -> int:
@@ -53,9 +69,9 @@ def cmd_eval_self_trained(args: argparse.Namespace) -> int:
 
     if not args.evaluator_run.is_dir():
         raise CLIError(f"--evaluator-run {args.evaluator_run}: directory not found")
-    eval_config = _check_split(args, checks.run_config(args.run))
+    eval_config, settings = _check_split(args, checks.run_config(args.run))
     evaluator_run = load_evaluator_run(args.evaluator_run)
-    pipe = load_pipeline(args.run)
+    pipe = _pipeline(args.run, settings)
     result = evaluate_run(pipe, args.data, evaluator_run=evaluator_run,
                           eval_config=eval_config, split=args.split, seed=args.seed,
                           shuffled_baseline=args.shuffled_baseline,
@@ -114,10 +130,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
         evaluator = resolve_evaluator(args.evaluator, dim_pose=data.feature_dim)
     except KeyError as e:  # an .npz without the evaluator's keys
         raise CLIError(f"--evaluator {args.evaluator}: {e.args[0] if e.args else e}") from None
-    eval_config = _check_split(args, config, evaluator_checkpoint=str(args.evaluator),
-                               evaluator_mean=str(mean), evaluator_std=str(std),
-                               glove_dir=str(args.glove))
-    pipe = load_pipeline(args.run)
+    eval_config, settings = _check_split(args, config, evaluator_checkpoint=str(args.evaluator),
+                                         evaluator_mean=str(mean), evaluator_std=str(std),
+                                         glove_dir=str(args.glove))
+    pipe = _pipeline(args.run, settings)
     result = evaluate_run(pipe, args.data, evaluator=evaluator,
                           word_vectorizer=vectorizer, eval_config=eval_config, split=args.split,
                           seed=args.seed, shuffled_baseline=args.shuffled_baseline,
@@ -163,5 +179,6 @@ def add_eval(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the generated motions")
     p.add_argument("--out", type=Path, default=None, help="metrics JSON to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
-    add_set_flag(p, "eval")
+    add_generation_flags(p)
+    add_set_flag(p, "eval, generation")
     p.set_defaults(func=cmd_eval)

@@ -519,7 +519,8 @@ def evaluate_run(pipe, data_dir: str | Path, *,
     - `evaluator_run`: a self-trained one (`store.run_dir.load_evaluator_run(W)`), with its own
       mean/std and word vectors.
     Returns {"generation", "ground_truth", "reconstruction", "temporal", "repeats", "split",
-    "num_samples", "seed", "eval_config", "evaluator"} (+ "shuffled_prompts" on request; see
+    "num_samples", "seed", "eval_config", "generation_settings" (`pipe.config.generation`, the
+    sampling the generated motions used), "evaluator"} (+ "shuffled_prompts" on request; see
     `evaluate_generator`), and "motion_checks" (gait of walks and runs, apex of jumps, against
     the bands of the train split's ground truth) when `motion_checks` and the dataset has a
     train split. `true_base`: also "true_base", the generation metrics (and its gait and jump
@@ -574,7 +575,7 @@ def evaluate_run(pipe, data_dir: str | Path, *,
         out["motion_checks"]["reconstruction"] = rec_checks.summary()
     out["temporal"] = _tokenizer_temporal(pipe.vq_model, dataset)
     out.update(split=split, num_samples=num, seed=seed, eval_config=_as_dict(eval_config),
-               evaluator=identity)
+               generation_settings=_as_dict(config.generation), evaluator=identity)
     return out
 
 
@@ -624,7 +625,7 @@ def _required(cfg: EvalConfig, name: str) -> str:
     return value
 
 
-def _as_dict(cfg: EvalConfig) -> dict[str, Any]:
+def _as_dict(cfg) -> dict[str, Any]:
     import dataclasses
 
     return dataclasses.asdict(cfg)
@@ -642,6 +643,9 @@ def format_report(result: Mapping[str, Any]) -> str:
                      f"(weights {ev.get('weights_sha256', '?')})")
         if ev.get("note"):
             lines.append(f"  {ev['note']}")
+    settings = result.get("generation_settings")
+    if settings:
+        lines.append("sampling: " + ", ".join(f"{k} {v}" for k, v in settings.items()))
     for section in ("generation", "ground_truth", "shuffled_prompts", "true_base"):
         if section not in result:
             continue

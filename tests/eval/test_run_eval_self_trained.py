@@ -7,6 +7,7 @@ sizes are checked before any work, and the errors of a missing or incompatible e
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 
@@ -82,6 +83,26 @@ def test_report_names_its_evaluator(report, evaluator_dir):
                                                              "final")
     meta = json.loads((evaluator_dir / "evaluator" / "final" / "meta.json").read_text())
     assert ev["weights_sha256"] == meta["weights_sha256"] and "never to published" in ev["note"]
+
+
+def test_report_names_the_sampling_it_measured(tiny_run, evaluator_dir, report, tmp_path):
+    """`--set generation.FIELD=VALUE` and the generation flags change how the evaluated motions
+    are sampled, and the report records the settings: the run's own by default."""
+    import tcat2m_jax
+
+    default = dataclasses.asdict(tcat2m_jax.load(tiny_run["workdir"]).config.generation)
+    assert report["generation_settings"] == default
+    out = tmp_path / "guided.json"
+    rc = cli.main(["eval", "--run", str(tiny_run["workdir"]), "--data", str(tiny_run["data"]),
+                   "--evaluator-run", str(evaluator_dir), "--set", "generation.cond_scale=0.5",
+                   "--set", "eval.repeats=1", "--time-steps", "3", "--out", str(out)])
+    assert rc == 0
+    changed = json.loads(out.read_text())
+    assert changed["generation_settings"] == {**default, "cond_scale": 0.5, "steps": 3}
+    assert changed["eval_config"]["repeats"] == 1
+    # Other samples from the same seed; the ground truth and reconstruction are the same.
+    assert changed["repeats"][0]["fid"] != report["repeats"][0]["fid"]
+    assert changed["repeats"][0]["gt_top1"] == report["repeats"][0]["gt_top1"]
 
 
 def test_repeats_reshuffle_the_split(report):
