@@ -51,12 +51,13 @@ def get_config() -> Config:
                                                  checkpoint_every=1000, eval_every=1000),
         # The masked transformer: its gait's rhythm needs the steps (walks passing on val 0.07
         # at 5000 steps, 0.30 at 22000 on one tokenizer), and 12000 at lr 1e-3 (x0.1 at 6000
-        # instead: 0.10). Three tokenizers give val walks 0.03 / 0.30 / 0.43 at 22000 steps and
-        # 0.10 / 0.50 / 0.63 at 30000; on one tokenizer four masked seeds give 0.37 to 0.63:
-        # the seeds spread wider than the steps gain. The shipped model is seed 1 (`--set
-        # vq_train.seed=1 ...`) at 30000 masked steps, chosen on val. The generator trains in
-        # 33 min on 2 cores, 40 at 30000 masked steps (docs/quality.md).
-        mask_train=TransformerTrainConfig(batch_size=32, num_steps=22_000, warmup_steps=200,
+        # instead: 0.10), and the official recipe's batch of 64: on one tokenizer, masked seeds
+        # 1 and 2 at batch 64 keep the rhythm of val walks / runs 0.70 / 0.70 and 0.67 / 0.43,
+        # at batch 32 (30000 steps) 0.63 / 0.43 and 0.37 / 0.17 (seeds 3, 4: 0.37 / 0.20, 0.43 /
+        # 0.37). Three tokenizers spread the gait as widely (val walks 0.10 / 0.50 / 0.63 at
+        # batch 32). The shipped model is seed 1 (`--set vq_train.seed=1 ...`), chosen on val.
+        # The generator trains in 54 min on 2 cores, the masked stage 37 (docs/quality.md).
+        mask_train=TransformerTrainConfig(batch_size=64, num_steps=22_000, warmup_steps=200,
                                           lr_milestones=(12_000,), learning_rate=1e-3,
                                           log_every=50, checkpoint_every=1000, eval_every=2000),
         # Guidance 2 instead of 4: chosen on the val split (benchmarks/quality.py
