@@ -14,6 +14,7 @@ from tcat2m_jax.cli.options import (
     add_run_flag,
     add_set_flag,
     apply_sets,
+    generation_sets,
     load_pipeline,
     positive_int,
 )
@@ -39,19 +40,15 @@ def _check_split(args: argparse.Namespace, config, **paths):
     checked against the split's size before anything heavy is loaded
     (`run_eval.check_protocol`), and the generation settings that `--set generation.FIELD=VALUE`
     and the generation flags change (checked against the run's config; the flags win)."""
-    import dataclasses
-
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.eval.run_eval import check_protocol
 
-    changed = apply_sets(args, config, sections=("eval", "generation"))
-    eval_config = _eval_config(args, changed.eval, **paths)
+    sections = ("eval", "generation")
+    eval_config = _eval_config(args, apply_sets(args, config, sections=sections).eval, **paths)
     dataset = MotionDataset.load(args.data, config.data, args.split)
     check_protocol(len(dataset), eval_config, args.split)
-    settings = {f.name: getattr(changed.generation, f.name)
-                for f in dataclasses.fields(changed.generation)
-                if getattr(changed.generation, f.name) != getattr(config.generation, f.name)}
-    return eval_config, settings | checks.generation_settings(args, changed)
+    return eval_config, (generation_sets(args, config, sections=sections)
+                         | checks.generation_settings(args, config))
 
 
 def _pipeline(run: Path, settings: dict):

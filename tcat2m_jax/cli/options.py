@@ -129,12 +129,13 @@ def add_generation_flags(p: argparse.ArgumentParser) -> None:
                         "step keeps; 0 keeps the most confident (0; MaskGIT 4.5)")
 
 
-def generation_sets(args: argparse.Namespace, config) -> dict:
+def generation_sets(args: argparse.Namespace, config, *, sections=("generation",)) -> dict:
     """The generation settings `--set generation.FIELD=VALUE` changes (checked against the
-    run's config; the dedicated flags such as --cond-scale win over them)."""
+    run's config; the dedicated flags such as --cond-scale win over them). `sections`: those
+    the command's `--set` may name (`eval` also takes `eval.FIELD=VALUE`)."""
     import dataclasses
 
-    g = apply_sets(args, config, sections=("generation",)).generation
+    g = apply_sets(args, config, sections=sections).generation
     return {f.name: getattr(g, f.name) for f in dataclasses.fields(g)
             if getattr(g, f.name) != getattr(config.generation, f.name)}
 
