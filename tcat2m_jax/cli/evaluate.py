@@ -47,8 +47,7 @@ def _check_split(args: argparse.Namespace, config, **paths):
     eval_config = _eval_config(args, apply_sets(args, config, sections=sections).eval, **paths)
     dataset = MotionDataset.load(args.data, config.data, args.split)
     check_protocol(len(dataset), eval_config, args.split)
-    return eval_config, (generation_sets(args, config, sections=sections)
-                         | checks.generation_settings(args, config))
+    return eval_config, generation_sets(args, config, sections=sections)
 
 
 def _pipeline(run: Path, settings: dict):

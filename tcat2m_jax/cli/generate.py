@@ -58,7 +58,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     lengths = checks.lengths(args.length, len(prompts), config.data, long=args.long)
     texts = [" / ".join(prompts)] if args.long else \
         [p for p in prompts for _ in range(args.num_samples)]
-    settings = generation_sets(args, config) | checks.generation_settings(args, config)
+    settings = generation_sets(args, config)
     checks.bundle(args.out, texts, prefix="sample", render=not args.no_render,
                   overwrite=args.overwrite, formats=args.export)
     options = export_options(args)
@@ -97,7 +97,7 @@ def cmd_edit(args: argparse.Namespace) -> int:
         check_prompt(args.prompt, name="PROMPT")
     except ValueError as e:
         raise CLIError(str(e)) from None
-    settings = generation_sets(args, config) | checks.generation_settings(args, config)
+    settings = generation_sets(args, config)
     checks.bundle(args.out, [args.prompt], prefix="edit", render=not args.no_render,
                   overwrite=args.overwrite, formats=args.export)
     options = export_options(args)

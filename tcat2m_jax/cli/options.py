@@ -130,14 +130,16 @@ def add_generation_flags(p: argparse.ArgumentParser) -> None:
 
 
 def generation_sets(args: argparse.Namespace, config, *, sections=("generation",)) -> dict:
-    """The generation settings `--set generation.FIELD=VALUE` changes (checked against the
-    run's config; the dedicated flags such as --cond-scale win over them). `sections`: those
-    the command's `--set` may name (`eval` also takes `eval.FIELD=VALUE`)."""
+    """The generation settings the command line changes, checked against the run's config:
+    `--set generation.FIELD=VALUE`, then the dedicated flags such as --cond-scale, which win
+    over them (`checks.generation_settings`). `sections`: those the command's `--set` may name
+    (`eval` also takes `eval.FIELD=VALUE`)."""
     import dataclasses
 
     g = apply_sets(args, config, sections=sections).generation
-    return {f.name: getattr(g, f.name) for f in dataclasses.fields(g)
+    sets = {f.name: getattr(g, f.name) for f in dataclasses.fields(g)
             if getattr(g, f.name) != getattr(config.generation, f.name)}
+    return sets | checks.generation_settings(args, config)
 
 
 FORMATS = ("npy", "bvh", "smpl", "mesh", "gif", "mp4", "json")  # export.FORMATS
