@@ -231,6 +231,9 @@ class TransformerConfig:
     activation: Literal["gelu", "relu"] = "gelu"  # exact-erf GELU, as the official layers
     norm_first: bool = False  # post-norm, as the official nn.TransformerEncoderLayer
     layer_norm_eps: float = 1e-5
+    # Ours: rotary positions (nn/rotary.py) on the motion tokens' queries and keys in every
+    # self-attention, beside the added sinusoidal ones; False = the official transformers.
+    rotary: bool = False
 
     def __post_init__(self):
         _check(self.latent_dim % self.num_heads == 0, "transformer", "latent_dim",

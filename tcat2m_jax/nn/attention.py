@@ -9,10 +9,10 @@ API (all inputs batch-first, `[B, T, D]`; T query/target frames, S key/memory fr
         -> (allowed [B, 1, T, S] bool | None, bias [B, 1, T, S] float | None)
     MultiHeadAttention(embed_dim, num_heads, *, dropout=0.0, use_bias=True, rngs)
         (query [B, T, D], key [B, S, D], value [B, S, D], *, key_padding_mask=None,
-         attn_mask=None, return_weights=False) -> out [B, T, D] (, weights [B, T, S])
+         attn_mask=None, return_weights=False, rotary=None) -> out [B, T, D] (, weights [B, T, S])
     TransformerEncoderLayer(d_model, num_heads, *, ff_dim=2048, dropout=0.1,
                             activation="relu", layer_norm_eps=1e-5, norm_first=False, rngs)
-        (x [B, T, D], *, key_padding_mask=None, attn_mask=None) -> [B, T, D]
+        (x [B, T, D], *, key_padding_mask=None, attn_mask=None, rotary=None) -> [B, T, D]
     project_memory(projection: Linear C -> D, inputs [B, S, C]) -> memory [B, S, D]
         (an array, or an `AffineMemory` that cross-attention folds: `kernels.attention`)
     TransformerDecoderLayer(same keywords)
@@ -33,6 +33,8 @@ Semantics follow `torch.nn.MultiheadAttention` / `nn.TransformerEncoderLayer` /
   `attn_mask [T, S]` or `[B, T, S]`: bool with **True = not allowed** (torch's bool meaning),
   or float, added to the scores (use -inf / large negative to block). A query row whose keys
   are all blocked gets uniform weights over all keys instead of torch's NaN.
+- `rotary`: (cos, sin) tables of `nn/rotary.py`, self-attention only: the queries and keys of
+  each head are rotated by their positions (ours; None = torch's attention).
 - Dropout (torch placement): on the attention weights, after each sub-layer (dropout1/2/3) and
   between the two feed-forward linears. Off under `module.eval()` (nnx `deterministic`).
 - Post-norm (`norm_first=False`, torch's default) is `x = norm(x + sublayer(x))`; pre-norm is
@@ -56,6 +58,7 @@ from tcat2m_jax.kernels.linear import linear
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear, LinearT
+from tcat2m_jax.nn.rotary import rotate
 
 Activation = Literal["relu", "gelu"]
 _ACTIVATIONS = ("relu", "gelu")
@@ -178,8 +181,10 @@ class MultiHeadAttention(nnx.Module):
 
     def __call__(self, query: jax.Array, key: jax.Array | AffineMemory,
                  value: jax.Array | AffineMemory, *, key_padding_mask: jax.Array | None = None,
-                 attn_mask: jax.Array | None = None, return_weights: bool = False):
+                 attn_mask: jax.Array | None = None, return_weights: bool = False,
+                 rotary: tuple[jax.Array, jax.Array] | None = None):
         """query [B, T, D], key/value [B, S, D] -> [B, T, D] (and head-averaged [B, T, S]).
+        `rotary` (self-attention only): cos and sin [T, Dh / 2] rotating queries and keys.
 
         key/value may be an `AffineMemory` (a projected memory kept as its parts, see
         `project_memory`): its map is then folded into the key/value weights and, when key is
@@ -196,6 +201,9 @@ class MultiHeadAttention(nnx.Module):
         s = key.shape[1]
         allowed, bias = combine_masks(b, t, s, key_padding_mask=key_padding_mask,
                                       attn_mask=attn_mask)
+        if rotary is not None and not (query is key and key is value):
+            raise ValueError("rotary: only for self-attention (query, key and value the same "
+                             "array)")
         if (isinstance(key, AffineMemory) and key is value
                 and key.inputs.shape[-1] < self.embed_dim // self.num_heads):
             mask_t = lambda m: None if m is None else m.transpose(0, 2, 1, 3)  # noqa: E731
@@ -210,6 +218,8 @@ class MultiHeadAttention(nnx.Module):
             return out
         if query is key and key is value:
             q, k, v = self._project_qkv(query)
+            if rotary is not None:
+                q, k = rotate(q, rotary), rotate(k, rotary)
         else:
             q = self._project(query, 0)
             k = self._project(key, 1)
@@ -263,17 +273,20 @@ class TransformerEncoderLayer(_FeedForwardMixin, nnx.Module):
         self.dropout1 = Dropout(dropout, rngs=rngs)
         self.dropout2 = Dropout(dropout, rngs=rngs)
 
-    def _sa(self, x, key_padding_mask, attn_mask):
-        y = self.self_attn(x, x, x, key_padding_mask=key_padding_mask, attn_mask=attn_mask)
+    def _sa(self, x, key_padding_mask, attn_mask, rotary):
+        y = self.self_attn(x, x, x, key_padding_mask=key_padding_mask, attn_mask=attn_mask,
+                           rotary=rotary)
         return self.dropout1(y)
 
     def __call__(self, x: jax.Array, *, key_padding_mask: jax.Array | None = None,
-                 attn_mask: jax.Array | None = None) -> jax.Array:
-        """x [B, T, D]; key_padding_mask [B, T] True = padded -> [B, T, D]."""
+                 attn_mask: jax.Array | None = None,
+                 rotary: tuple[jax.Array, jax.Array] | None = None) -> jax.Array:
+        """x [B, T, D]; key_padding_mask [B, T] True = padded; rotary: cos, sin [T, Dh / 2]
+        -> [B, T, D]."""
         if self.norm_first:
-            x = x + self._sa(self.norm1(x), key_padding_mask, attn_mask)
+            x = x + self._sa(self.norm1(x), key_padding_mask, attn_mask, rotary)
             return x + self.dropout2(self._ff(self.norm2(x)))
-        x = self.norm1(x + self._sa(x, key_padding_mask, attn_mask))
+        x = self.norm1(x + self._sa(x, key_padding_mask, attn_mask, rotary))
         return self.norm2(x + self.dropout2(self._ff(x)))
 
 

@@ -18,6 +18,8 @@ Linear) gives K logits per position (batch-first, class axis last: the official 
 [B, K, N]). `force_mask` zeroes the raw condition (the `cond_emb` bias still applies), which is
 what classifier-free guidance's unconditioned branch and training's condition dropout use.
 Initialisation as the official `_init_weights`: Linear/Embedding N(0, 0.02), zero biases.
+`config.rotary` (ours, off by default) also rotates every self-attention's queries and keys by
+their positions (`nn/rotary.py`): the condition tokens at angle 0, motion token i at angle i.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from tcat2m_jax.nn.attention import TransformerEncoderLayer
 from tcat2m_jax.nn.dropout import Dropout
 from tcat2m_jax.nn.layer_norm import LayerNorm
 from tcat2m_jax.nn.linear import Linear
+from tcat2m_jax.nn.rotary import rotary_tables
 from tcat2m_jax.ops.sampling import classifier_free_guidance
 
 _normal = nnx.initializers.normal(0.02)
@@ -147,8 +150,12 @@ class ConditionedEncoder(nnx.Module):
         prefix_pad = [cond_pad] if extra is None else [cond_pad, jnp.zeros(extra.shape[:2], bool)]
         h = jnp.concatenate(prefix + [x], axis=1)
         pad = jnp.concatenate(prefix_pad + [padding_mask], axis=1)
+        rotary = None
+        if self.config.rotary:  # the prefix at angle 0, the motion tokens at 0 .. N - 1
+            positions = np.concatenate([np.zeros(h.shape[1] - n), np.arange(n)])
+            rotary = rotary_tables(positions, h.shape[-1] // self.config.num_heads)
         for layer in self.layers:
-            h = layer(h, key_padding_mask=pad)
+            h = layer(h, key_padding_mask=pad, rotary=rotary)
         return h[:, h.shape[1] - n:]
 
 
