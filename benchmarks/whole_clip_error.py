@@ -12,7 +12,10 @@ global (with the root trajectory), for these decodings of the same codes:
 - `kcb_whole`: the KCB on the whole clip at once (`vq.kcb_windowed=False`);
 - `gt_rotation` / `gt_velocity` / `gt_root`: `windowed` with the ground truth's root rotation
   velocity (channel 0), root linear velocity (1:3) or both (0:3) put back: how much of the global
-  error is the integrated root (the recovered trajectory sums these channels over time).
+  error is the integrated root (the recovered trajectory sums these channels over time);
+- `joint_heading`: `windowed` with channel 0 replaced by the heading change the decoded joints
+  imply (`heading_from_joints`): whether the pose channels carry the heading better than the
+  rotation-velocity channel does.
 
 Also each clip's heading error at its last frame (degrees, the summed rotation-velocity error)
 and the global error per action. `--smoke` (CI) needs no trained run: an untrained tiny
@@ -35,7 +38,7 @@ from tcat2m_jax import fs
 from tcat2m_jax.config import load_config
 from tcat2m_jax.data.dataset import MotionDataset
 from tcat2m_jax.data.synthetic import write_synthetic_dataset
-from tcat2m_jax.motion import recover_from_ric
+from tcat2m_jax.motion import feature_slices, recover_from_ric
 from tcat2m_jax.nn.build import build_tokenizer
 from tcat2m_jax.ops.losses import ROOT_VELOCITY
 from tcat2m_jax.ops.quantize import codes_to_latent
@@ -62,6 +65,23 @@ def _decodings(model, books, x):
     return out
 
 
+def heading_from_joints(features: np.ndarray, joints_num: int) -> np.ndarray:
+    """features [T, F] (raw, HumanML3D layout) -> channel 0 [T - 1] as the joints imply it.
+
+    HumanML3D stores ric_t = R_t (p_t - r_t) and the local velocities v_t = R_t (p_(t+1) - p_t),
+    R_t the heading at frame t, so ric_t + (v_t - v_t(root)) = R_t R_(t+1)^-1 ric_(t+1): on the
+    ground plane a rotation by the heading change, found by a 2-D Procrustes fit over the joints.
+    Channel 0 is half that angle (the root quaternion's half angle)."""
+    s = feature_slices(joints_num)
+    ric = features[:, s["ric"]].reshape(-1, joints_num - 1, 3)[..., [0, 2]]
+    vel = features[:, s["vel"]].reshape(-1, joints_num, 3)[..., [0, 2]]
+    a = ric[:-1] + (vel[:-1, 1:] - vel[:-1, :1])        # [T-1, J-1, 2]
+    b = ric[1:]
+    cross = (b[..., 0] * a[..., 1] - b[..., 1] * a[..., 0]).sum(-1)
+    dot = (b * a).sum((-1, -2))
+    return 0.5 * np.arctan2(cross, dot)
+
+
 def errors_mm(joints: np.ndarray, gt: np.ndarray) -> tuple[float, float]:
     """(root-aligned, global) MPJPE in mm of joints [T, J, 3] against gt [T, J, 3], in float64
     (the protocol's `metrics.mpjpe` is the root-aligned one in float32)."""
@@ -82,6 +102,8 @@ def measure(model, books, dataset: MotionDataset, *, clips: int, joints_num: int
             fixed = recon["windowed"].copy()
             fixed[:, channels] = raw[:, channels]
             recon[name] = fixed
+        recon["joint_heading"] = recon["windowed"].copy()
+        recon["joint_heading"][:-1, 0] = heading_from_joints(recon["windowed"], joints_num)
         gt = np.asarray(recover_from_ric(jnp.asarray(raw), joints_num))
         row = {"id": clip.id, "category": clip.category, "frames": n,
                "heading_deg": float(np.degrees(np.sum(recon["windowed"][:, 0] - raw[:, 0])))}

@@ -243,6 +243,23 @@ def test_whole_clip_error_separates_the_trajectory_from_the_pose(bench):
     assert wce.ROOT_CHANNELS["gt_root"] == slice(0, 3)
 
 
+def test_the_heading_the_joints_imply_is_the_ground_truth_rotation_velocity(bench, tmp_path):
+    """On ground-truth features the joints' heading change is channel 0 itself (so on a
+    reconstruction `joint_heading` measures the decoded pose channels, not the formula): at
+    all but a few frames (on the benchmark split 35 of 59857, in walks, runs and turns, where
+    the stored channel jumps by up to 0.14 between neighbouring frames)."""
+    from tcat2m_jax.data.synthetic import write_synthetic_dataset
+
+    wce = bench("whole_clip_error")
+    write_synthetic_dataset(tmp_path, clips_per_category=2, seed=3, categories=("turn", "run"))
+    for path in sorted((tmp_path / "new_joint_vecs").glob("*.npy")):
+        f = np.load(path)
+        assert np.abs(f[:-1, 0]).max() > 1e-3  # the clip turns: the check can fail
+        error = np.abs(wce.heading_from_joints(f, 22) - f[:-1, 0])
+        assert np.mean(error < 2e-5) >= 0.98, np.flatnonzero(error >= 2e-5)
+        assert np.mean(np.abs(wce.heading_from_joints(f, 22) + f[:-1, 0]) < 2e-5) < 0.5
+
+
 def test_gait_rhythm_reports_each_clip_in_order_with_the_summary_it_makes(bench, tmp_path):
     """`per_clip` is one entry per motion of the category, in the order given, its verdicts
     the ones the pass rate counts: ground-truth walks pass, the same walks stuttered fail."""
