@@ -269,6 +269,10 @@ class TransformerTrainConfig:
     adam_b2: float = 0.99
     grad_clip_value: float | None = None
     grad_clip_norm: float | None = None
+    # The official loader's crops (train/token_cache.py): each sample the clip cut to whole
+    # units or one unit shorter, from a random start, so the token grid shifts against the
+    # motion; False: every clip tokenized once from frame 0.
+    random_crop: bool = False
     seed: int = 0
     log_every: int = 50
     checkpoint_every: int = 1000

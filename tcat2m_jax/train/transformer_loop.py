@@ -57,7 +57,10 @@ from tcat2m_jax.train.workdir_lock import stage_lock
 EVAL_SEED = 4321
 
 
-def _token_sets(config: Config, data_dir: Path, workdir: Path) -> tuple[TokenSet, TokenSet | None]:
+def _token_sets(config: Config, data_dir: Path, workdir: Path, *, crops: bool = False
+                ) -> tuple[TokenSet, TokenSet | None]:
+    """The train and val token sets (val None when the split is missing or empty); the train
+    set with its crops when `crops`."""
     from tcat2m_jax.data.dataset import MotionDataset
     from tcat2m_jax.store.text_cache import TextFeatureCache
 
@@ -81,7 +84,8 @@ def _token_sets(config: Config, data_dir: Path, workdir: Path) -> tuple[TokenSet
             sets.append(None)
             continue
         sets.append(cached_token_set(workdir / "cache", split, ds, vq_model,
-                                     codebooks.codebook, text_cache, vq_identity=vq_identity))
+                                     codebooks.codebook, text_cache, vq_identity=vq_identity,
+                                     crops=crops and split == "train"))
     return sets[0], sets[1]
 
 
@@ -102,7 +106,7 @@ def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, pro
     tr = config.stage_train(stage)
     mesh = data_mesh(devices)
     check_batch_divisible(tr.batch_size, mesh)
-    train_set, val_set = _token_sets(config, data_dir, workdir)
+    train_set, val_set = _token_sets(config, data_dir, workdir, crops=tr.random_crop)
 
     text_dim = train_set.text.shape[1]
     model = build_stage_model(stage, config, text_dim, seed=tr.seed)
@@ -115,7 +119,8 @@ def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, pro
     step_fn = make_transformer_step(model_def, stage, config, text_dim, mesh=mesh)
 
     def batch_fn(step: int) -> dict[str, jax.Array]:
-        return shard_batch(train_set.batch(tr.seed, step, tr.batch_size), mesh)
+        return shard_batch(train_set.batch(tr.seed, step, tr.batch_size,
+                                           random_crop=tr.random_crop), mesh)
 
     eval_fn = None
     if val_set is not None:
