@@ -181,7 +181,8 @@ def _tokenize_crops(dataset, tokenize, unit: int, batch_size: int) -> dict[str, 
             "variant_frames": variants[:, 2].astype(np.int32),
             "variant_lengths": (variants[:, 2] // unit).astype(np.int32),
             "variant_start": np.concatenate([[0], np.cumsum(per_clip)[:-1]]).astype(np.int32),
-            "single_count": single_count, "double_count": (per_clip - single_count).astype(np.int32)}
+            "single_count": single_count,
+            "double_count": (per_clip - single_count).astype(np.int32)}
 
 
 def build_token_set(dataset, vq_model, codebook: jax.Array, text_cache, *,

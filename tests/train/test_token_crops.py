@@ -28,7 +28,8 @@ def test_crop_variants_are_every_start_of_both_lengths():
 
 
 class _Tokenizer:
-    """codes[b, n, q] = round(frame 4n of the crop, feature 0) + q: shifting the crop shifts them."""
+    """codes[b, n, q] = round(feature 0 at frame 4n of the crop) + q: a shifted crop, other
+    codes."""
 
     def tokenize(self, motion, codebook):
         n = motion.shape[1] // 4
@@ -80,7 +81,8 @@ def test_each_crop_is_tokenized_from_its_own_start(tokens):
         assert np.all(tokens.variant_codes[v, n:] == -1) and tokens.variant_lengths[v] == n
     # the clip's own tokens (frame 0, whole units) are its first crop
     np.testing.assert_array_equal(tokens.variant_codes[tokens.variant_start], tokens.codes)
-    assert tokens.single_count.tolist() == [2, 1, 3, 4] and tokens.double_count.tolist() == [6, 5, 7, 8]
+    assert tokens.single_count.tolist() == [2, 1, 3, 4]
+    assert tokens.double_count.tolist() == [6, 5, 7, 8]
 
 
 def test_random_crop_batches_draw_the_official_crops(tokens):

@@ -65,7 +65,8 @@ def test_random_crops_train_from_a_cache_of_every_crop(tiny_run, run_without_mas
     summary = train_mask(config, data_dir=tiny_run["data"], workdir=run_without_mask,
                          progress=False)
     assert not summary["interrupted"] and (run_without_mask / "mask" / "final").is_dir()
-    records = [json.loads(p.read_text()) for p in (run_without_mask / "cache").glob("tokens-*.json")]
+    records = [json.loads(p.read_text())
+               for p in (run_without_mask / "cache").glob("tokens-*.json")]
     assert {(r["split"], r["crops"]) for r in records} >= {("train", True), ("val", False)}
     train = [(s, out, plain) for s, kw, out, plain in seen if kw.get("random_crop")]
     assert len(train) == 2 and all(s.has_crops for s, _, _ in train)
