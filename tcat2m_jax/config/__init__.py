@@ -273,6 +273,9 @@ class TransformerTrainConfig:
     # units or one unit shorter, from a random start, so the token grid shifts against the
     # motion; False: every clip tokenized once from frame 0.
     random_crop: bool = False
+    # Ours (train/token_cache.py): each batch drawn from one of this many equal groups of clips
+    # by length and padded to that group's longest, not to the longest motion; 1: the official.
+    length_buckets: int = 1
     seed: int = 0
     log_every: int = 50
     checkpoint_every: int = 1000
@@ -281,7 +284,7 @@ class TransformerTrainConfig:
 
     def __post_init__(self):
         for name in ("batch_size", "num_steps", "log_every", "checkpoint_every", "eval_every",
-                     "keep_checkpoints"):
+                     "keep_checkpoints", "length_buckets"):
             _check(getattr(self, name) >= 1, "transformer_train", name, ">= 1",
                    getattr(self, name))
         check_optimizer_fields(self, "transformer_train")

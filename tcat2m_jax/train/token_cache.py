@@ -32,6 +32,12 @@ probability 2/3 the clip cut to whole units of 4 frames ("single"), else one uni
 ("double"), starting at a uniform frame in [0, frames - crop length]. So a clip is seen at up to
 four (single) or eight (double) shifts of the token grid against its motion. `random_crop`
 draws the same crops from the cached variants (`crop_variants`: every start of both lengths).
+
+Padding: a batch is padded to the longest motion (49 tokens), while the clips average half of
+that, so half of every step's work is padding. `length_buckets` k > 1 (ours; 1 = the official)
+splits the clips into k groups of equal size by length and draws each batch from one group
+(with probability its share, every clip as often as before), cut to that group's longest clip:
+the step costs about its length, and k compiled shapes replace one.
 """
 
 from __future__ import annotations
@@ -56,6 +62,7 @@ TOKENIZATION = "own-length"
 _STREAM_PERM = 11
 _STREAM_CAPTION = 12
 _STREAM_CROP = 13
+_STREAM_BUCKET = 14
 DOUBLE_PROB = 1.0 / 3.0  # the official coin: choice(['single', 'single', 'double'])
 
 
@@ -106,12 +113,16 @@ class TokenSet:
         return {**batch, "codes": self.variant_codes[rows], "frames": self.variant_frames[rows],
                 "lengths": self.variant_lengths[rows]}
 
-    def batch(self, seed: int, step: int, batch_size: int, *, random_crop: bool = False
-              ) -> dict[str, np.ndarray]:
-        """`codes [B, N, Q]`, `lengths [B]` (tokens), `cond [B, E]`, `category [B]`;
-        `random_crop`: the codes of a crop of each clip (module docstring)."""
-        if batch_size < 1:
-            raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+    def length_buckets(self, buckets: int) -> list[np.ndarray]:
+        """The clip indices in `buckets` groups of (about) equal size by token length, shortest
+        first, each sorted."""
+        if buckets < 1 or buckets > len(self):
+            raise ValueError(f"length_buckets: expected 1..{len(self)} (the clips), got {buckets}")
+        order = np.argsort(self.lengths, kind="stable")
+        return [np.sort(part) for part in np.array_split(order, buckets)]
+
+    def _epoch_indices(self, seed: int, step: int, batch_size: int) -> np.ndarray:
+        """Step `step`'s clips: consecutive slices of a per-epoch permutation of all clips."""
         m = len(self)
         positions = step * batch_size + np.arange(batch_size)
         epochs = positions // m
@@ -120,10 +131,39 @@ class TokenSet:
             perm = step_rng(seed, int(epoch), _STREAM_PERM).permutation(m)
             sel = epochs == epoch
             indices[sel] = perm[positions[sel] % m]
+        return indices
+
+    def _bucket_indices(self, seed: int, step: int, batch_size: int, buckets: int
+                        ) -> tuple[np.ndarray, int]:
+        """Step `step`'s clips, all from one length bucket (drawn with probability its share of
+        the clips, so every clip is drawn as often), and the bucket's longest clip in tokens."""
+        groups = self.length_buckets(buckets)
+        sizes = np.array([len(g) for g in groups])
+        if sizes.min() < batch_size:
+            raise ValueError(f"length_buckets={buckets}: the smallest bucket holds {sizes.min()} "
+                             f"clips, fewer than the batch of {batch_size}; use fewer buckets")
+        rng = step_rng(seed, step, _STREAM_BUCKET)
+        group = groups[int(rng.choice(len(groups), p=sizes / sizes.sum()))]
+        return rng.choice(group, size=batch_size, replace=False), int(self.lengths[group].max())
+
+    def batch(self, seed: int, step: int, batch_size: int, *, random_crop: bool = False,
+              length_buckets: int = 1) -> dict[str, np.ndarray]:
+        """`codes [B, N, Q]`, `lengths [B]` (tokens), `cond [B, E]`, `category [B]`;
+        `random_crop`: the codes of a crop of each clip (module docstring); `length_buckets`
+        > 1: the clips of one length bucket (`length_buckets()`), N cut to its longest."""
+        if batch_size < 1:
+            raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+        n = self.codes.shape[1]
+        if length_buckets == 1:
+            indices = self._epoch_indices(seed, step, batch_size)
+        else:
+            indices, n = self._bucket_indices(seed, step, batch_size, length_buckets)
         rng = step_rng(seed, step, _STREAM_CAPTION)
         choice = rng.integers(0, self.caption_count[indices])
         batch = self._gather(indices, self.caption_start[indices] + choice)
-        return self._crop(batch, indices, seed, step) if random_crop else batch
+        if random_crop:
+            batch = self._crop(batch, indices, seed, step)
+        return {**batch, "codes": batch["codes"][:, :n]}
 
     def iter_batches(self, batch_size: int):
         """The split in fixed order (first caption of each clip), smaller last batch."""

@@ -117,10 +117,13 @@ def _train_locked(stage: str, config: Config, data_dir: Path, workdir: Path, pro
         state = state._replace(params=params, model_state=model_state)
     state = replicate(state, mesh)
     step_fn = make_transformer_step(model_def, stage, config, text_dim, mesh=mesh)
+    if tr.length_buckets > 1:  # a bucket smaller than the batch fails now, not at step k
+        train_set.batch(tr.seed, 0, tr.batch_size, length_buckets=tr.length_buckets)
 
     def batch_fn(step: int) -> dict[str, jax.Array]:
         return shard_batch(train_set.batch(tr.seed, step, tr.batch_size,
-                                           random_crop=tr.random_crop), mesh)
+                                           random_crop=tr.random_crop,
+                                           length_buckets=tr.length_buckets), mesh)
 
     eval_fn = None
     if val_set is not None:

@@ -51,14 +51,17 @@ def test_interrupted_stage_writes_no_final(tiny_run, run_without_mask, monkeypat
 def test_random_crops_train_from_a_cache_of_every_crop(tiny_run, run_without_mask, monkeypatch):
     """`transformer_train.random_crop`: the train split's tokens are cached with every crop the
     official loader draws, and the batches the step sees are crops (some one unit shorter than
-    the clip's whole units), not the clips from frame 0."""
-    config = shared_config().replace(transformer_train={"num_steps": 2, "random_crop": True})
+    the clip's whole units), not the clips from frame 0; with `length_buckets` each cut to its
+    bucket's longest clip."""
+    config = shared_config().replace(transformer_train={"num_steps": 2, "random_crop": True,
+                                                        "length_buckets": 2})
     seen = []
     original = TokenSet.batch
 
     def recording(self, seed, step, batch_size, **kwargs):
         out = original(self, seed, step, batch_size, **kwargs)
-        seen.append((self, kwargs, out, original(self, seed, step, batch_size)))
+        seen.append((self, kwargs, out,
+                     original(self, seed, step, batch_size, **{**kwargs, "random_crop": False})))
         return out
 
     monkeypatch.setattr(TokenSet, "batch", recording)
@@ -70,10 +73,13 @@ def test_random_crops_train_from_a_cache_of_every_crop(tiny_run, run_without_mas
     assert {(r["split"], r["crops"]) for r in records} >= {("train", True), ("val", False)}
     train = [(s, out, plain) for s, kw, out, plain in seen if kw.get("random_crop")]
     assert len(train) == 2 and all(s.has_crops for s, _, _ in train)
-    for _, out, plain in train:  # the same clips and captions, their codes from a crop
+    for tokens, out, plain in train:  # the same clips and captions, their codes from a crop
         np.testing.assert_array_equal(out["cond"], plain["cond"])
         assert np.all(out["lengths"] * 4 == out["frames"])
         assert np.all((out["codes"][..., 0] >= 0).sum(1) == out["lengths"])
         assert np.all(np.isin(plain["frames"] - out["frames"], [0, 4]))
+        widths = {int(tokens.lengths[g].max()) for g in tokens.length_buckets(2)}
+        assert out["codes"].shape[1] == plain["codes"].shape[1] in widths
+        assert out["codes"].shape[1] >= plain["lengths"].max()
     shorter = np.concatenate([plain["frames"] - out["frames"] for _, out, plain in train])
     assert 0 < np.mean(shorter == 4) < 1  # the official coin: a third one unit shorter
