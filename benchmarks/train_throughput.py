@@ -10,9 +10,16 @@ can reach; the wall time of a stage is about num_steps / steps_per_s plus its va
 
 Inputs are random codes / windows of the real shapes (the step's cost does not depend on the
 values): tokenizer windows of `data.window_size` frames, transformer clips of
-`data.max_motion_length` frames (49 tokens at the default), pooled 384-d text features.
+`data.max_motion_length` frames (49 tokens at the default) with lengths uniform in [N/4, N]
+tokens, pooled 384-d text features.
 
-    python benchmarks/train_throughput.py [--smoke] [--config small] [--repeats 5] [--out f.json]
+`--length-buckets K` (transformer stages): the same step timed on the batches of K equal length
+buckets (`transformer_train.length_buckets`), each padded to its longest clip instead of to N;
+`bucketed_step_s` is their mean (the buckets are drawn in proportion to their clips, equal
+here) and `bucket_speedup` the padded step's median over it.
+
+    python benchmarks/train_throughput.py [--smoke] [--config small] [--repeats 5]
+        [--length-buckets 4] [--out f.json]
 """
 
 from __future__ import annotations
@@ -55,14 +62,25 @@ def _vq_case(config: Config):
     return make_vq_step(model_def, config), state, batch, config.vq_train
 
 
-def _transformer_case(config: Config, stage: str):
+def bucket_ranges(n: int, buckets: int) -> list[tuple[int, int]]:
+    """The token-length ranges [lo, hi] of `buckets` equal buckets of lengths uniform in
+    [n // 4, n]."""
+    lo = max(1, n // 4)
+    edges = [lo + round((n + 1 - lo) * i / buckets) for i in range(buckets + 1)]
+    return [(a, b - 1) for a, b in zip(edges, edges[1:], strict=False)]
+
+
+def _transformer_case(config: Config, stage: str, lengths_range: tuple[int, int] | None = None):
+    """The stage's step, state and one batch; `lengths_range` (lo, hi): the clips of a length
+    bucket, the batch padded to hi tokens (default: lengths in [N/4, N], padded to N)."""
     model = build_stage_model(stage, config, TEXT_DIM, seed=0)
     model_def, state = init_state(model, config.stage_train(stage))
     b = config.stage_train(stage).batch_size
     n = config.data.max_motion_length // config.data.unit_length
+    lo, n = lengths_range or (max(1, n // 4), n)
     q, k = config.vq.num_quantizers, config.vq.num_codes
     rng = np.random.default_rng(0)
-    lengths = rng.integers(max(1, n // 4), n + 1, size=b).astype(np.int32)
+    lengths = rng.integers(lo, n + 1, size=b).astype(np.int32)
     codes = rng.integers(0, k, size=(b, n, q)).astype(np.int32)
     codes = np.where(np.arange(n)[None, :, None] < lengths[:, None, None], codes, -1)
     batch = {"codes": codes, "lengths": lengths,
@@ -72,7 +90,20 @@ def _transformer_case(config: Config, stage: str):
         config.stage_train(stage)
 
 
-def run_stage(stage: str, config: Config, repeats: int, peak_gflops: float) -> dict:
+def _median_step_s(step, state, batch, repeats: int) -> float:
+    compiled = step.lower(state, batch).compile()
+    holder = {"state": state}
+
+    def call():
+        holder["state"], metrics = compiled(holder["state"], batch)
+        _common.block((holder["state"].step, metrics))
+
+    _common.time_calls(call, 1 + _common.SETTLE_CALLS)
+    return statistics.median(_common.time_calls(call, max(1, repeats))[0])
+
+
+def run_stage(stage: str, config: Config, repeats: int, peak_gflops: float,
+              length_buckets: int = 1) -> dict:
     step, state, batch, train = (_vq_case(config) if stage == "vq"
                                  else _transformer_case(config, stage))
     batch = jax.device_put(batch)
@@ -90,18 +121,30 @@ def run_stage(stage: str, config: Config, repeats: int, peak_gflops: float) -> d
     times, _ = _common.time_calls(call, max(1, repeats))
     median = statistics.median(times)
     gflops = None if flops is None else flops / median / 1e9
-    return {"stage": stage, "batch": train.batch_size, "params": count_params(state.params),
-            "compile_s": compile_s, "median_s": median, "min_s": min(times),
-            "steps_per_s": 1.0 / median, "flops_per_step": flops, "gflops": gflops,
-            "fraction_of_matmul": None if gflops is None else gflops / peak_gflops,
-            "num_steps": train.num_steps,
-            "estimated_stage_s": train.num_steps * median}
+    out = {"stage": stage, "batch": train.batch_size, "params": count_params(state.params),
+           "compile_s": compile_s, "median_s": median, "min_s": min(times),
+           "steps_per_s": 1.0 / median, "flops_per_step": flops, "gflops": gflops,
+           "fraction_of_matmul": None if gflops is None else gflops / peak_gflops,
+           "num_steps": train.num_steps,
+           "estimated_stage_s": train.num_steps * median}
+    if stage != "vq" and length_buckets > 1:
+        n = config.data.max_motion_length // config.data.unit_length
+        ranges = bucket_ranges(n, length_buckets)
+        per_bucket = [_median_step_s(*_transformer_case(config, stage, r)[:3], repeats)
+                      for r in ranges]
+        bucketed = float(np.mean(per_bucket))
+        out.update({"length_buckets": [list(r) for r in ranges],
+                    "bucket_median_s": per_bucket, "bucketed_step_s": bucketed,
+                    "bucket_speedup": median / bucketed})
+    return out
 
 
 def main() -> None:
     def extra(p):
         p.add_argument("--config", default="small", help="preset name or config .py")
         p.add_argument("--stages", default="vq,mask,res", help="comma-separated stages")
+        p.add_argument("--length-buckets", type=int, default=4,
+                       help="also time the transformer steps on this many length buckets (1: no)")
 
     args = _common.parse_args(__doc__.splitlines()[0], extra)
     machine = _common.machine_info(args.smoke)
@@ -109,7 +152,8 @@ def main() -> None:
     peak = machine["matmul_f32"]["gflops"]
     cases = []
     for stage in args.stages.split(","):
-        case = run_stage(stage, config, 1 if args.smoke else args.repeats, peak)
+        case = run_stage(stage, config, 1 if args.smoke else args.repeats, peak,
+                         length_buckets=args.length_buckets)
         cases.append(case)
         print(f"[train_throughput] {case}", file=sys.stderr, flush=True)
     _common.emit("train_throughput", args, cases, extra={"config": config.name},
