@@ -41,9 +41,12 @@ def get_config() -> Config:
                                keep_checkpoints=8),
         # 3 layers: 6 (both transformers) at this schedule trained worse, the residual one not
         # at all (masked val token accuracy 0.489 against 0.612 at 22000 steps, walks passing
-        # on val 0.03 against 0.30; docs/quality.md, "Depth").
+        # on val 0.03 against 0.30; docs/quality.md, "Depth"). Rotary positions (ours, beside
+        # the official sinusoidal ones): on one tokenizer and seed, val token accuracy 0.653 ->
+        # 0.68 and val walks / runs at a steady rhythm 0.70 / 0.70 -> 0.93 / 0.90
+        # (docs/quality.md, "Rotary positions").
         transformer=TransformerConfig(latent_dim=128, num_layers=3, num_heads=4, ff_dim=256,
-                                      dropout=0.1),
+                                      dropout=0.1, rotary=True),
         # The residual transformer and the length estimator.
         transformer_train=TransformerTrainConfig(batch_size=32, num_steps=5_000,
                                                  warmup_steps=200, lr_milestones=(4_000,),
